@@ -1,0 +1,167 @@
+"""Loading triangle meshes from files with trimesh, and validating them.
+
+Everything is checked here, before any array reaches Embree: a NaN vertex or an
+out-of-range index inside the BVH builder would give garbage or a crash, never
+a message naming the file.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .errors import SceneError
+from .shapes import FLAT, TriangleSet
+from .transform import transform_normals, transform_points
+
+#: Edges between faces whose normals differ by more than this stay hard when
+#: ``normals = "auto"`` has to compute normals for a mesh file without any.
+CREASE_ANGLE_DEG = 30.0
+
+#: File endings trimesh loads that we accept for ``shape = "mesh"``.
+MESH_SUFFIXES = (".obj", ".ply", ".stl", ".off", ".gltf", ".glb")
+
+
+def _smooth_normals(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vertex normals that average across soft edges and split at creases.
+
+    Returns possibly split ``(vertices, faces, normals)``.
+    """
+    import trimesh
+
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    angle = np.radians(CREASE_ANGLE_DEG)
+    if len(mesh.face_adjacency) and not np.any(mesh.face_adjacency_angles < angle):
+        # Every edge is a crease (a tetrahedron, say). smooth_shade then returns the
+        # mesh unsplit, which would average normals across all those creases.
+        mesh.unmerge_vertices()
+        smooth = mesh
+    else:
+        smooth = trimesh.graph.smooth_shade(mesh, angle=angle, facet_minarea=None)
+    return (
+        np.asarray(smooth.vertices, dtype=np.float64),
+        np.asarray(smooth.faces, dtype=np.int64),
+        np.asarray(smooth.vertex_normals, dtype=np.float64),
+    )
+
+
+def _geometry_parts(path: Path, where: str):
+    """Yield ``(vertices, faces, normals_or_None, visual)`` per geometry, in world space of the file."""
+    import trimesh
+
+    try:
+        loaded = trimesh.load(str(path), force="scene", process=False)
+    except Exception as exc:  # trimesh raises many types for a broken file
+        raise SceneError(f"{where}: cannot read mesh file {path}: {exc}".rstrip(": ")) from None
+    for node in loaded.graph.nodes_geometry:
+        matrix, geom_name = loaded.graph[node]
+        geom = loaded.geometry[geom_name]
+        if not isinstance(geom, trimesh.Trimesh):
+            continue  # point clouds and paths have no faces to render
+        vertices = np.asarray(geom.vertices, dtype=np.float64)
+        faces = np.asarray(geom.faces, dtype=np.int64)
+        normals = None
+        if "vertex_normals" in geom._cache.cache:  # only what the file itself gave
+            normals = np.asarray(geom._cache.cache["vertex_normals"], dtype=np.float64)
+        matrix = np.asarray(matrix, dtype=np.float64)
+        if not np.allclose(matrix, np.eye(4)):
+            vertices = transform_points(matrix, vertices)
+            if normals is not None:
+                normals = transform_normals(matrix, normals)
+        yield vertices, faces, normals, getattr(geom, "visual", None)
+
+
+def validate_triangles(vertices: np.ndarray, faces: np.ndarray, where: str) -> np.ndarray:
+    """Check a mesh and drop its degenerate and duplicate triangles.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float
+    faces : (F, 3) int
+    where : str
+        Names the mesh in messages (file and key path).
+
+    Returns
+    -------
+    keep : (F,) bool
+        The faces worth giving to Embree.
+
+    Raises
+    ------
+    SceneError
+        For NaN or inf coordinates, indices out of range, or no faces at all.
+    """
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        raise SceneError(f"{where}: vertices have shape {vertices.shape}, expected (n, 3)")
+    if faces.ndim != 2 or faces.shape[1] != 3 or faces.shape[0] == 0:
+        raise SceneError(f"{where}: the mesh has no triangles")
+    bad = ~np.isfinite(vertices).all(axis=1)
+    if bad.any():
+        raise SceneError(
+            f"{where}: {int(bad.sum())} vertices have NaN or infinite coordinates (first: vertex {int(np.argmax(bad))})"
+        )
+    if faces.min() < 0 or faces.max() >= vertices.shape[0]:
+        raise SceneError(
+            f"{where}: face indices run from {int(faces.min())} to {int(faces.max())}, "
+            f"but there are {vertices.shape[0]} vertices"
+        )
+    tri = vertices[faces]
+    area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    keep = area2 > 0
+    # The same three vertices twice would be hit twice at the same t; keep one.
+    key = np.sort(faces, axis=1)
+    _, first = np.unique(key, axis=0, return_index=True)
+    unique = np.zeros(faces.shape[0], dtype=bool)
+    unique[first] = True
+    return keep & unique
+
+
+def load_mesh(path: Path, *, normals: str = "auto", where: str = "mesh") -> TriangleSet:
+    """Load a mesh file into one :class:`TriangleSet` in the file's world space.
+
+    Parameters
+    ----------
+    path : Path
+        OBJ, PLY, STL, OFF, glTF or GLB.
+    normals : {"auto", "smooth", "flat"}
+        ``auto`` keeps the file's vertex normals where it has them and otherwise
+        computes crease-preserving smooth normals; ``smooth`` always computes them.
+    where : str
+        Key path for messages, e.g. ``objects[3].file``.
+    """
+    path = Path(path)
+    label = f"{where}: {path}"
+    if not path.is_file():
+        raise SceneError(f"{where}: mesh file {path} does not exist")
+    if path.suffix.lower() not in MESH_SUFFIXES:
+        raise SceneError(f"{where}: {path.suffix or 'no suffix'} is not a mesh format ({', '.join(MESH_SUFFIXES)})")
+    all_v, all_f, all_n = [], [], []
+    offset = 0
+    for vertices, faces, file_normals, _visual in _geometry_parts(path, where):
+        keep = validate_triangles(vertices, faces, label)
+        faces = faces[keep]
+        if normals == "flat":
+            n = np.zeros_like(vertices)
+        elif normals == "auto" and file_normals is not None and file_normals.shape == vertices.shape:
+            n = file_normals
+        else:
+            vertices, faces, n = _smooth_normals(vertices, faces)
+        length = np.linalg.norm(n, axis=1, keepdims=True)
+        # Zero-length normals in a file are unusable; shading falls back to the
+        # geometric normal where the interpolated one vanishes.
+        n = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+        all_v.append(vertices)
+        all_f.append(faces + offset)
+        all_n.append(n)
+        offset += vertices.shape[0]
+    if not all_f or sum(f.shape[0] for f in all_f) == 0:
+        raise SceneError(f"{where}: mesh file {path} has no triangles")
+    faces = np.vstack(all_f).astype(np.int32)
+    return TriangleSet(
+        vertices=np.vstack(all_v),
+        faces=faces,
+        normals=np.vstack(all_n),
+        part=np.full(faces.shape[0], FLAT, dtype=np.int8),
+        flat=normals == "flat",
+    )
