@@ -1,0 +1,47 @@
+"""raycaster: the classic local illumination model, ray cast with Embree.
+
+Rays go from the centre of projection through each pixel; each hit is shaded
+locally with ``I = I_a rho_a + I_d rho_d max(0, s.n) + I_s rho_s max(0, r.v)^alpha``
+per light and RGB channel (Angel & Shreiner), with no shadows and no bounces.
+
+>>> import raycaster  # doctest: +SKIP
+>>> scene = raycaster.load_scene("scenes/lecture.toml")  # doctest: +SKIP
+>>> frame = raycaster.render(scene)  # doctest: +SKIP
+>>> raycaster.write_image(frame, "lecture.exr")  # doctest: +SKIP
+"""
+
+from .camera import Camera
+from .errors import SceneError
+from .film import Frame, write_image
+from .lights import Light
+from .materials import Material
+from .parser import load_scene
+from .render import PreparedScene, RayResult, prepare, render, shade_ray
+from .scene import ImageSettings, Scene, SceneObject
+from .shapes import Box, Cone, Cylinder, Mesh, Plane, Sphere
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Box",
+    "Camera",
+    "Cone",
+    "Cylinder",
+    "Frame",
+    "ImageSettings",
+    "Light",
+    "Material",
+    "Mesh",
+    "Plane",
+    "PreparedScene",
+    "RayResult",
+    "Scene",
+    "SceneError",
+    "SceneObject",
+    "Sphere",
+    "load_scene",
+    "prepare",
+    "render",
+    "shade_ray",
+    "write_image",
+]

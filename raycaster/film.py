@@ -1,0 +1,281 @@
+"""The film: the rendered passes, and writing them to EXR and PNG with OpenImageIO.
+
+EXR holds float32 linear data for a compositor: ``R G B A`` (the beauty and its
+coverage), ``Z`` (camera-space depth along the view axis, ``inf`` where nothing
+is hit), ``N.X N.Y N.Z`` (world-space shading normal) and the ``ambient``,
+``diffuse`` and ``specular`` layers, with ``R = ambient.R + diffuse.R + specular.R``
+on fully covered pixels. PNG holds an 8-bit picture for the screen: exposure,
+clamp to [0, 1], then the sRGB transfer function (OIIO's colour conversion).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import SceneError
+
+#: What ``--pass`` can write on its own.
+PASSES = ("beauty", "ambient", "diffuse", "specular", "normal", "depth")
+#: Output file endings and the format each means.
+FORMATS = {".exr": "exr", ".png": "png"}
+
+# OIIO names of the colour spaces we convert between (its built-in config).
+_LINEAR = "lin_rec709"
+_SRGB = "srgb_rec709_scene"
+
+
+class OutputError(SceneError):
+    """An output path or format that cannot be written (exit status 2 in the CLI)."""
+
+
+@dataclass
+class Frame:
+    """A rendered image with all its passes, indexed ``(row, col)``.
+
+    Attributes
+    ----------
+    color : (H, W, 3) float32
+        The beauty: ``ambient + diffuse + specular`` where hit, ``background`` elsewhere.
+    alpha : (H, W) float32
+        Coverage: the fraction of a pixel's samples that hit a surface.
+    depth : (H, W) float32
+        Camera-space depth along the view axis of the nearest sample hit; ``inf`` on a miss.
+    normal : (H, W, 3) float32
+        World-space unit shading normal (facing the viewer); 0 on a miss.
+    ambient, diffuse, specular : (H, W, 3) float32
+        The three passes, averaged over all of a pixel's samples (0 for misses).
+    metadata : dict
+        Camera matrices and render settings, written into the EXR header.
+    """
+
+    color: np.ndarray
+    alpha: np.ndarray
+    depth: np.ndarray
+    normal: np.ndarray
+    ambient: np.ndarray
+    diffuse: np.ndarray
+    specular: np.ndarray
+    metadata: dict = field(default_factory=dict)
+
+    @property
+    def width(self) -> int:
+        return int(self.color.shape[1])
+
+    @property
+    def height(self) -> int:
+        return int(self.color.shape[0])
+
+    @classmethod
+    def empty(cls, height: int, width: int, background: np.ndarray) -> Frame:
+        """A frame filled as if nothing were hit."""
+        return cls(
+            color=np.broadcast_to(np.asarray(background, np.float32), (height, width, 3)).copy(),
+            alpha=np.zeros((height, width), np.float32),
+            depth=np.full((height, width), np.inf, np.float32),
+            normal=np.zeros((height, width, 3), np.float32),
+            ambient=np.zeros((height, width, 3), np.float32),
+            diffuse=np.zeros((height, width, 3), np.float32),
+            specular=np.zeros((height, width, 3), np.float32),
+        )
+
+    def exr_channels(self) -> tuple[list[str], np.ndarray]:
+        """Channel names and the (H, W, 15) float32 array of every pass, in EXR order."""
+        names = ["R", "G", "B", "A", "Z", "N.X", "N.Y", "N.Z"]
+        names += [f"{layer}.{c}" for layer in ("ambient", "diffuse", "specular") for c in "RGB"]
+        data = np.concatenate(
+            [
+                self.color,
+                self.alpha[..., None],
+                self.depth[..., None],
+                self.normal,
+                self.ambient,
+                self.diffuse,
+                self.specular,
+            ],
+            axis=-1,
+        ).astype(np.float32, copy=False)
+        return names, data
+
+
+def output_format(path: str | os.PathLike) -> str:
+    """``"exr"`` or ``"png"`` from a path's ending; :class:`OutputError` for anything else."""
+    suffix = Path(path).suffix.lower()
+    if suffix not in FORMATS:
+        raise OutputError(f"{path}: unknown output extension {suffix or '(none)'!r}; use .exr or .png")
+    return FORMATS[suffix]
+
+
+def pass_image(frame: Frame, name: str, exposure: float = 0.0) -> np.ndarray:
+    """One pass as a displayable (H, W, 3) float32 image in [0, 1], display-encoded.
+
+    ``beauty``/``ambient``/``diffuse``/``specular``: times ``2**exposure``, clamped,
+    then sRGB-encoded. ``normal``: ``0.5 n + 0.5`` (already data, no transfer curve),
+    black on a miss. ``depth``: near white to far black over the hit depth range,
+    black on a miss.
+    """
+    if name not in PASSES:
+        raise OutputError(f"--pass: unknown pass {name!r}; use one of {', '.join(PASSES)}")
+    if name == "normal":
+        return np.where(frame.alpha[..., None] > 0, 0.5 * frame.normal + 0.5, 0.0).astype(np.float32)
+    if name == "depth":
+        z = frame.depth
+        hit = np.isfinite(z)
+        out = np.zeros(z.shape, np.float32)
+        if hit.any():
+            lo, hi = float(z[hit].min()), float(z[hit].max())
+            span = hi - lo if hi > lo else 1.0
+            out[hit] = 1.0 - 0.8 * (z[hit] - lo) / span  # keep the farthest hit off black
+        return np.repeat(out[..., None], 3, axis=-1)
+    linear = frame.color if name == "beauty" else getattr(frame, name)
+    return encode_srgb(linear, exposure)
+
+
+def encode_srgb(linear: np.ndarray, exposure: float = 0.0) -> np.ndarray:
+    """Apply exposure (x 2^EV), clamp to [0, 1] and the sRGB curve (OIIO's colorconvert)."""
+    import OpenImageIO as oiio
+
+    exposed = np.clip(np.nan_to_num(linear * np.float32(2.0**exposure)), 0.0, 1.0).astype(np.float32)
+    h, w, c = exposed.shape
+    buf = oiio.ImageBuf(oiio.ImageSpec(w, h, c, oiio.FLOAT))
+    buf.set_pixels(oiio.ROI(0, w, 0, h, 0, 1, 0, c), exposed)
+    out = oiio.ImageBufAlgo.colorconvert(buf, _LINEAR, _SRGB)
+    if out.has_error:
+        raise RuntimeError(f"OpenImageIO colour conversion failed: {out.geterror()}")
+    return np.clip(out.get_pixels(oiio.FLOAT), 0.0, 1.0)
+
+
+def _matrix_attribute(m: np.ndarray) -> tuple:
+    # OpenEXR and Imath use row vectors (p' = p M); ours act on column vectors.
+    return tuple(float(x) for x in np.asarray(m, dtype=np.float64).T.ravel())
+
+
+def _spec(width: int, height: int, names: list[str], fmt, metadata: dict):
+    import OpenImageIO as oiio
+
+    spec = oiio.ImageSpec(width, height, len(names), fmt)
+    spec.channelnames = tuple(names)
+    if "A" in names:
+        spec.alpha_channel = names.index("A")
+    if "Z" in names:
+        spec.z_channel = names.index("Z")
+    for key, value in metadata.items():
+        if key in ("worldtocamera", "worldtoscreen"):
+            spec.attribute(key, oiio.TypeDesc("matrix"), _matrix_attribute(value))
+        elif isinstance(value, (bool, np.bool_)):
+            spec.attribute(key, int(value))
+        elif isinstance(value, (int, np.integer)):
+            spec.attribute(key, int(value))
+        elif isinstance(value, (float, np.floating)):
+            spec.attribute(key, float(value))
+        else:
+            spec.attribute(key, str(value))
+    return spec
+
+
+class AtomicOutput:
+    """A temporary file beside ``path`` that becomes ``path`` only on success.
+
+    Readers never see a half-written image: the data goes to a temporary file in
+    the same directory (so the final ``os.replace`` is a rename on one file
+    system), which is removed on any error, including KeyboardInterrupt.
+    """
+
+    def __init__(self, path: str | os.PathLike) -> None:
+        self.path = Path(path)
+        self.tmp: Path | None = None
+
+    def __enter__(self) -> Path:
+        directory = self.path.parent if str(self.path.parent) else Path(".")
+        if not directory.is_dir():
+            raise OutputError(f"{self.path}: the output directory {directory} does not exist")
+        try:
+            fd, name = tempfile.mkstemp(prefix=f".{self.path.stem}.", suffix=f".tmp{self.path.suffix}", dir=directory)
+        except OSError as exc:
+            raise OutputError(f"{self.path}: cannot write here: {exc.strerror}") from None
+        os.close(fd)
+        self.tmp = Path(name)
+        return self.tmp
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if exc_type is None:
+            try:
+                # mkstemp makes the file private (0600); give it the mode any
+                # new file would get under the user's umask.
+                umask = os.umask(0)
+                os.umask(umask)
+                os.chmod(self.tmp, 0o666 & ~umask)
+                os.replace(self.tmp, self.path)
+            except OSError as err:
+                self.tmp.unlink(missing_ok=True)
+                raise OutputError(f"{self.path}: cannot write: {err.strerror}") from None
+        else:
+            self.tmp.unlink(missing_ok=True)
+        return False
+
+
+def _write_buffer(path: Path, spec, data: np.ndarray, final: Path) -> None:
+    import OpenImageIO as oiio
+
+    out = oiio.ImageOutput.create(str(path))
+    if out is None:
+        raise OutputError(f"{final}: OpenImageIO cannot write this format: {oiio.geterror()}")
+    ok = out.open(str(path), spec) and out.write_image(np.ascontiguousarray(data))
+    err = out.geterror()
+    ok = out.close() and ok
+    if not ok:
+        raise OutputError(f"{final}: writing failed: {err or oiio.geterror() or 'unknown error (disk full?)'}")
+
+
+def write_image(
+    frame: Frame,
+    path: str | os.PathLike,
+    *,
+    exposure: float = 0.0,
+    pass_name: str = "beauty",
+) -> Path:
+    """Write a frame to ``path`` (.exr: every pass; .png: one pass, 8-bit sRGB).
+
+    Parameters
+    ----------
+    frame : Frame
+    path : str or PathLike
+        Ends in ``.exr`` or ``.png``.
+    exposure : float
+        EV applied to PNG output (x 2^EV); EXR stays unscaled linear.
+    pass_name : str
+        For PNG, which of :data:`PASSES` to write; an EXR always holds all of them.
+
+    Returns
+    -------
+    Path
+        The path written. The file appears atomically (temporary file, then rename).
+
+    Examples
+    --------
+    >>> import raycaster  # doctest: +SKIP
+    >>> frame = raycaster.render(raycaster.load_scene("scenes/lecture.toml"))  # doctest: +SKIP
+    >>> raycaster.write_image(frame, "lecture.exr")  # doctest: +SKIP
+    """
+    import OpenImageIO as oiio
+
+    fmt = output_format(path)
+    if pass_name not in PASSES:
+        raise OutputError(f"--pass: unknown pass {pass_name!r}; use one of {', '.join(PASSES)}")
+    final = Path(path)
+    with AtomicOutput(final) as tmp:
+        if fmt == "exr":
+            names, data = frame.exr_channels()
+            spec = _spec(frame.width, frame.height, names, oiio.FLOAT, frame.metadata)
+            spec.attribute("compression", "zip")
+            _write_buffer(tmp, spec, data, final)
+        else:
+            img = pass_image(frame, pass_name, exposure)
+            spec = _spec(frame.width, frame.height, ["R", "G", "B"], oiio.UINT8, {})
+            spec.attribute("oiio:ColorSpace", "srgb_rec709_scene")
+            _write_buffer(tmp, spec, img, final)
+    return final

@@ -1,0 +1,182 @@
+"""Image comparison in the style of OIIO's ``idiff``, for tests and ``raycaster diff``.
+
+The statistics come from OpenImageIO's ``ImageBufAlgo.compare`` (mean, RMS and
+maximum error, PSNR, pixels over the thresholds) and ``ImageBufAlgo.FLIP_diff``
+(NVIDIA's FLIP perceptual difference, HDR mode). ``compare`` skips NaN pixels
+silently, so NaN and inf are counted first and fail a comparison on their own.
+
+Thresholds follow ``idiff``: a pixel *fails* when any channel differs by more
+than ``fail``; the comparison fails when more than ``fail_percent`` % of the
+pixels fail, or any pixel differs by more than ``hard_fail``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+#: OIIO's own test-suite thresholds: a sane start for deterministic renders.
+DEFAULT_FAIL = 0.004
+DEFAULT_FAIL_PERCENT = 0.02
+DEFAULT_HARD_FAIL = 0.012
+
+
+@dataclass
+class DiffResult:
+    """What :func:`compare_arrays` measured.
+
+    Attributes
+    ----------
+    rmse, mean_error, max_error : float
+        Over all channels compared.
+    psnr : float
+        In dB (``inf`` for identical images).
+    max_pixel : tuple of int
+        ``(row, col)`` of the largest error.
+    n_fail : int
+        Pixels with a channel off by more than ``fail``.
+    n_pixels : int
+    nan_a, inf_a, nan_b, inf_b : int
+        Non-finite values in each image.
+    flip_mean : float
+        Mean FLIP error of the colour channels (0 identical, 1 most different).
+    passed : bool
+        Within the thresholds and free of NaN and inf.
+    """
+
+    rmse: float
+    mean_error: float
+    max_error: float
+    psnr: float
+    max_pixel: tuple[int, int]
+    n_fail: int
+    n_pixels: int
+    nan_a: int
+    inf_a: int
+    nan_b: int
+    inf_b: int
+    flip_mean: float
+    fail: float
+    fail_percent: float
+    hard_fail: float
+    passed: bool
+
+    @property
+    def fail_fraction_percent(self) -> float:
+        return 100.0 * self.n_fail / max(self.n_pixels, 1)
+
+    def summary(self) -> str:
+        """A few lines for people, as ``raycaster diff`` prints."""
+        lines = [
+            f"RMSE {self.rmse:.6g}  PSNR {self.psnr:.2f} dB  mean {self.mean_error:.6g}",
+            f"max error {self.max_error:.6g} at (row {self.max_pixel[0]}, col {self.max_pixel[1]})",
+            f"{self.n_fail} pixels ({self.fail_fraction_percent:.3f}%) over {self.fail:g}"
+            f" (allowed {self.fail_percent:g}%, hard limit {self.hard_fail:g})",
+            f"NaN/inf: A {self.nan_a}/{self.inf_a}, B {self.nan_b}/{self.inf_b}",
+            f"FLIP mean {self.flip_mean:.6g}",
+            "PASS" if self.passed else "FAILURE",
+        ]
+        return "\n".join(lines)
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def _buffer(pixels: np.ndarray):
+    import OpenImageIO as oiio
+
+    pixels = np.ascontiguousarray(pixels, dtype=np.float32)
+    if pixels.ndim == 2:
+        pixels = pixels[..., None]
+    h, w, c = pixels.shape
+    buf = oiio.ImageBuf(oiio.ImageSpec(w, h, c, oiio.FLOAT))
+    buf.set_pixels(oiio.ROI(0, w, 0, h, 0, 1, 0, c), pixels)
+    return buf
+
+
+def compare_arrays(
+    a: np.ndarray,
+    b: np.ndarray,
+    *,
+    fail: float = DEFAULT_FAIL,
+    fail_percent: float = DEFAULT_FAIL_PERCENT,
+    hard_fail: float = DEFAULT_HARD_FAIL,
+) -> DiffResult:
+    """Compare two (H, W) or (H, W, C) images of the same shape.
+
+    Parameters
+    ----------
+    a, b : (H, W[, C]) float
+        ``a`` plays the reference for FLIP.
+    fail, fail_percent, hard_fail : float
+        ``idiff``'s ``-fail``, ``-failpercent`` and ``-hardfail``.
+    """
+    import OpenImageIO as oiio
+
+    a = np.asarray(a, dtype=np.float32)
+    b = np.asarray(b, dtype=np.float32)
+    if a.shape != b.shape:
+        raise ValueError(f"images differ in shape: {a.shape} vs {b.shape}")
+    counts = [int(np.isnan(a).sum()), int(np.isinf(a).sum()), int(np.isnan(b).sum()), int(np.isinf(b).sum())]
+    # compare() would skip NaN and propagate inf: compare the finite parts, and
+    # let the counts above fail the result.
+    fa = np.nan_to_num(a, nan=0.0, posinf=0.0, neginf=0.0)
+    fb = np.nan_to_num(b, nan=0.0, posinf=0.0, neginf=0.0)
+    ba, bb = _buffer(fa), _buffer(fb)
+    res = oiio.ImageBufAlgo.compare(ba, bb, fail, fail)
+    flip_mean = 0.0
+    if fa.ndim == 3 and fa.shape[2] >= 3:
+        roi = oiio.ROI(0, fa.shape[1], 0, fa.shape[0], 0, 1, 0, 3)
+        flip = oiio.ImageBufAlgo.FLIP_diff(ba, bb, roi=roi)
+        flip_px = flip.get_pixels(oiio.FLOAT)
+        flip_mean = float(np.mean(flip_px[..., 0])) if flip_px.size else 0.0
+    n_pixels = int(fa.shape[0] * fa.shape[1])
+    psnr = float(res.PSNR)
+    if res.rms_error == 0:
+        psnr = math.inf
+    passed = sum(counts) == 0 and res.maxerror <= hard_fail and 100.0 * res.nfail / max(n_pixels, 1) <= fail_percent
+    return DiffResult(
+        rmse=float(res.rms_error),
+        mean_error=float(res.meanerror),
+        max_error=float(res.maxerror),
+        psnr=psnr,
+        max_pixel=(int(res.maxy), int(res.maxx)),
+        n_fail=int(res.nfail),
+        n_pixels=n_pixels,
+        nan_a=counts[0],
+        inf_a=counts[1],
+        nan_b=counts[2],
+        inf_b=counts[3],
+        flip_mean=flip_mean,
+        fail=fail,
+        fail_percent=fail_percent,
+        hard_fail=hard_fail,
+        passed=bool(passed),
+    )
+
+
+def read_image(path: str | os.PathLike, channels: tuple[str, ...] = ("R", "G", "B")) -> np.ndarray:
+    """Read the named channels of an image file as (H, W, C) float32."""
+    import OpenImageIO as oiio
+
+    from .errors import SceneError
+
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise SceneError(f"{path}: cannot read image: {oiio.geterror()}")
+    try:
+        spec = inp.spec()
+        data = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
+    finally:
+        inp.close()
+    if data is None:
+        raise SceneError(f"{path}: cannot read image data")
+    names = list(spec.channelnames)
+    missing = [c for c in channels if c not in names]
+    if missing:
+        raise SceneError(f"{path}: has no channel {missing[0]!r} (channels: {', '.join(names)})")
+    data = np.asarray(data, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
+    return data[..., [names.index(c) for c in channels]]
