@@ -1,0 +1,32 @@
+"""Shared fixtures. Third-party meshes live in ../shared/data and may be absent."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENES = ROOT / "scenes"
+#: Real meshes nobody on the project made; tests using them skip when absent.
+SHARED_DATA = Path(__import__("os").environ.get("RAYCASTER_SHARED_DATA", ROOT.parent / "shared" / "data"))
+
+
+@pytest.fixture
+def shared_data() -> Path:
+    if not SHARED_DATA.is_dir():
+        pytest.skip(f"third-party data folder {SHARED_DATA} is absent")
+    return SHARED_DATA
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(12345)
+
+
+def assert_finite(*arrays: np.ndarray) -> None:
+    """Fail on NaN or inf before any comparison (compare() would skip NaN pixels)."""
+    for a in arrays:
+        bad = ~np.isfinite(a)
+        assert not bad.any(), f"{int(bad.sum())} non-finite values"

@@ -1,0 +1,135 @@
+"""Whole renders of scenes whose every pixel has a closed form, worked out in the test."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import assert_finite
+
+import raycaster
+from raycaster import Camera, ImageSettings, Light, Material, Plane, Scene, SceneObject, Sphere
+
+W, H = 64, 48
+LIGHT = Light(
+    "point",
+    position=(1.0, 2.0, 3.0),
+    ambient=(0.1, 0.1, 0.1),
+    diffuse=(0.9, 0.8, 0.7),
+    specular=(1.0, 1.0, 1.0),
+    attenuation=(1.0, 0.1, 0.01),
+)
+MAT = Material(ambient=(0.2, 0.3, 0.4), diffuse=(0.6, 0.5, 0.4), specular=(0.5, 0.5, 0.5), shininess=20, name="m")
+
+
+def plane_scene(camera: Camera) -> Scene:
+    return Scene(
+        image=ImageSettings(width=W, height=H),
+        camera=camera,
+        materials={"m": MAT},
+        lights=[LIGHT],
+        objects=[SceneObject(Plane(point=(0, 0, 0), normal=(0, 0, 1), size=40), material="m")],
+    )
+
+
+def expected_plane(origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The lecture's model on the plane z = 0 (n = +z), in float64, written out longhand."""
+    t = -origins[..., 2] / dirs[..., 2]
+    p = origins + t[..., None] * dirs
+    n = np.array([0.0, 0.0, 1.0])
+    v = -dirs
+    to_light = LIGHT.position - p
+    dist = np.linalg.norm(to_light, axis=-1)
+    s = to_light / dist[..., None]
+    sn = s @ n
+    r = 2 * sn[..., None] * n - s
+    rv = np.sum(r * v, axis=-1)
+    lambert = np.maximum(sn, 0)
+    phong = np.where(sn > 0, np.clip(rv, 0, 1), 0)
+    f = np.minimum(1, 1 / (1 + 0.1 * dist + 0.01 * dist**2))
+    color = (
+        LIGHT.ambient * MAT.ambient
+        + (f * lambert)[..., None] * LIGHT.diffuse * MAT.diffuse
+        + (f * phong**MAT.shininess)[..., None] * LIGHT.specular * MAT.specular
+    )
+    return color, t
+
+
+def pixel_grid():
+    j, i = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
+    return i, j
+
+
+def test_plane_under_point_light_perspective():
+    # fov 60 from (0, 0, 4): near = 1, top = tan 30, right = top W / H; basis u = x, v = y, w = z.
+    scene = plane_scene(Camera(eye=(0, 0, 4), look_at=(0, 0, 0), up=(0, 1, 0), fov_deg=60))
+    frame = raycaster.render(scene, threads=1)
+    assert_finite(frame.color, frame.depth)
+    top = np.tan(np.radians(30))
+    right = top * W / H
+    i, j = pixel_grid()
+    x = -right + 2 * right * j / W
+    y = top - 2 * top * i / H
+    d = np.stack([x, y, -np.ones_like(x)], axis=-1)
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    o = np.broadcast_to([0.0, 0.0, 4.0], d.shape)
+    color, _ = expected_plane(o, d)
+    np.testing.assert_allclose(frame.color, color, atol=2e-6, rtol=2e-6)
+    np.testing.assert_allclose(frame.depth, 4.0, rtol=1e-6)  # depth along the view axis, not along the ray
+    np.testing.assert_allclose(frame.alpha, 1.0)
+    np.testing.assert_allclose(frame.normal, np.broadcast_to([0, 0, 1], frame.normal.shape), atol=1e-6)
+    np.testing.assert_allclose(frame.ambient + frame.diffuse + frame.specular, frame.color, atol=1e-6)
+
+
+def test_plane_under_point_light_orthographic():
+    cam = Camera(
+        type="orthographic", eye=(0.3, -0.2, 4), look_at=(0.3, -0.2, 0), fov_deg=None, window=(-2, 2, -1.5, 1.5)
+    )
+    frame = raycaster.render(plane_scene(cam), threads=2)
+    assert_finite(frame.color, frame.depth)
+    i, j = pixel_grid()
+    x = 0.3 - 2 + 4 * j / W
+    y = -0.2 + 1.5 - 3 * i / H
+    o = np.stack([x, y, np.full_like(x, 4.0)], axis=-1)
+    d = np.broadcast_to([0.0, 0.0, -1.0], o.shape)
+    color, _ = expected_plane(o, d)
+    np.testing.assert_allclose(frame.color, color, atol=2e-6, rtol=2e-6)
+    np.testing.assert_allclose(frame.depth, 4.0, rtol=1e-6)
+
+
+def test_background_and_coverage():
+    scene = plane_scene(Camera(eye=(0, 0, 4), look_at=(0, 0, 0), fov_deg=60))
+    scene.objects = [SceneObject(Sphere(center=(0, 0, 0), radius=0.5), material="m")]
+    scene.image.background = np.array([0.25, 0.5, 0.75])
+    frame = raycaster.render(scene, samples=4)
+    assert_finite(frame.color)
+    corner = frame.color[0, 0]
+    np.testing.assert_allclose(corner, [0.25, 0.5, 0.75], atol=1e-7)
+    assert frame.alpha[0, 0] == 0.0 and np.isinf(frame.depth[0, 0])
+    assert frame.alpha[H // 2, W // 2] == 1.0
+    edge = (frame.alpha > 0) & (frame.alpha < 1)
+    assert edge.any(), "4 samples per pixel should give partial coverage on the silhouette"
+    # Partly covered pixels blend surface and background in proportion to coverage.
+    blend = frame.ambient + frame.diffuse + frame.specular + (1 - frame.alpha[..., None]) * scene.image.background
+    np.testing.assert_allclose(frame.color, blend, atol=1e-6)
+
+
+def test_empty_scene_renders_background():
+    scene = Scene(image=ImageSettings(width=8, height=4, background=(0.1, 0.2, 0.3)))
+    frame = raycaster.render(scene)
+    np.testing.assert_allclose(frame.color, np.broadcast_to([0.1, 0.2, 0.3], (4, 8, 3)), atol=1e-7)
+    assert np.isinf(frame.depth).all()
+
+
+def test_nonuniform_scale_transforms_normals_by_inverse_transpose():
+    # A unit sphere scaled to an ellipsoid x^2/4 + y^2 + z^2 = 1, seen along -z at
+    # the point (sqrt(2), 0, sqrt(0.5)): the gradient (x/4, y, z) = (sqrt(2)/4, 0, sqrt(.5))
+    # gives the true normal; transforming the sphere normal like a point would not.
+    from raycaster.transform import scale
+
+    scene = plane_scene(Camera(eye=(0, 0, 10), look_at=(0, 0, 0), fov_deg=40))
+    scene.objects = [SceneObject(Sphere(radius=1.0), material="m", transform=scale([2, 1, 1]))]
+    x = np.sqrt(2.0)
+    hit = raycaster.shade_ray(scene, (x, 0, 10), (0, 0, -1))
+    expected = np.array([x / 4, 0, np.sqrt(0.5)])
+    np.testing.assert_allclose(hit.normal, expected / np.linalg.norm(expected), atol=1e-9)
+    assert hit.t == pytest.approx(10 - np.sqrt(0.5), abs=1e-9)
