@@ -261,20 +261,16 @@ def intersect(scene: Scene, origins: np.ndarray, directions: np.ndarray, *, fram
         o = origins @ inv[:3, :3].T + inv[:3, 3]
         d = directions @ inv[:3, :3].T
         shape = obj.shape
-        if isinstance(shape, Box):
-            t, nrm, part = _box(shape, o, d)
-        else:
-            if isinstance(shape, Sphere):
-                cands = _sphere(shape, o, d)
-            elif isinstance(shape, Plane):
-                cands = _plane(shape, o, d)
-            elif isinstance(shape, Cylinder):
-                cands = _cylinder(shape, o, d)
-            elif isinstance(shape, Cone):
-                cands = _cone(shape, o, d)
+        # Rays parallel to a plane or an axis give inf and NaN parameters; every
+        # test below treats a non-finite t as a miss.
+        with np.errstate(divide="ignore", invalid="ignore"):
+            if isinstance(shape, Box):
+                t, nrm, part = _box(shape, o, d)
+            elif isinstance(shape, Sphere | Plane | Cylinder | Cone):
+                cands = {Sphere: _sphere, Plane: _plane, Cylinder: _cylinder, Cone: _cone}[type(shape)](shape, o, d)
+                t, nrm, part = _nearest(cands, n)
             else:
                 raise SceneError(f"{obj.name}: the analytic reference handles primitives only, not {shape.kind}")
-            t, nrm, part = _nearest(cands, n)
         closer = (t > 0.0) & (t < t_best)
         t_best[closer] = t[closer]
         # Normals by the inverse transpose: n_world^T = n_obj^T M^-1.

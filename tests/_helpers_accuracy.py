@@ -1,0 +1,67 @@
+"""Scenes and checks shared by test_accuracy.py and test_stability.py."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+
+import raycaster
+from raycaster import Camera, ImageSettings, Light, Material, Scene, SceneObject, Sphere
+from raycaster.reference import Accuracy, compare, render_reference, surface_labels
+from raycaster.transform import translate
+
+#: The targets of issue 3 (docs/accuracy.md), on pixels hit in both renders and
+#: more than 2 pixels from an outline; mismatches over all pixels.
+MAE_MAX = 1e-3
+P999_MAX = 1e-2
+MISMATCH_MAX = 0.005
+DEPTH_REL_MAX = 1e-4
+
+
+def accuracy(scene: Scene, width: int, height: int, samples: int = 1, **prepare_options) -> tuple[Accuracy, object]:
+    """Render ``scene`` and its analytic reference at the same rays; compare them."""
+    prep = raycaster.prepare(scene, width, height, **prepare_options)
+    frame = raycaster.render(scene, width, height, samples, prepared=prep)
+    ref, hits = render_reference(scene, width, height, samples)
+    return compare(frame, ref, surface_labels(hits, width, height)), prep
+
+
+def assert_targets(acc: Accuracy, what: str = "") -> None:
+    """Each target on its own, so a failure says which one and by how much."""
+    assert acc.compared > 0, f"{what}: no pixels to compare"
+    assert acc.mae < MAE_MAX, f"{what}: {acc}"
+    assert acc.p999 < P999_MAX, f"{what}: {acc}"
+    assert acc.mismatch <= MISMATCH_MAX, f"{what}: {acc}"
+    assert acc.depth_rel < DEPTH_REL_MAX, f"{what}: {acc}"
+
+
+def lit_sphere_scene(
+    eye=(0.0, 0.0, 5.0), *, radius: float = 1.0, shininess: float = 50.0, normals: str = "auto", **image
+) -> Scene:
+    """A unit sphere at the origin, a point light beside the eye, ambient, diffuse and specular."""
+    eye = np.asarray(eye, dtype=np.float64)
+    return Scene(
+        image=ImageSettings(**image),
+        camera=Camera(eye=eye, look_at=(0.0, 0.0, 0.0), fov_deg=40.0),
+        materials={
+            "m": Material(ambient=(0.1, 0.1, 0.1), diffuse=(0.7, 0.5, 0.3), specular=(0.6, 0.6, 0.6),
+                          shininess=shininess, name="m"),
+        },
+        lights=[Light("point", position=eye + np.array([2.0, 3.0, 0.0]), ambient=(0.2, 0.2, 0.2), diffuse=(1, 1, 1),
+                      specular=(1, 1, 1))],
+        objects=[SceneObject(Sphere(radius=radius), material="m", normals=normals)],
+    )  # fmt: skip
+
+
+def translated(scene: Scene, offset) -> Scene:
+    """A deep copy of ``scene`` with camera, lights and objects all moved by ``offset`` (3,)."""
+    offset = np.asarray(offset, dtype=np.float64)
+    moved = copy.deepcopy(scene)
+    moved.camera.eye = moved.camera.eye + offset
+    moved.camera.look_at = moved.camera.look_at + offset
+    for light in moved.lights:
+        light.position = light.position + offset
+    for obj in moved.objects:
+        obj.transform = translate(offset) @ obj.transform
+    return moved

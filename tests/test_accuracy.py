@@ -1,0 +1,272 @@
+"""Accuracy against the analytic reference (raycaster.reference), and adaptive tessellation.
+
+The reference is checked first against hand-derived hits, so that it can then
+serve as the oracle for whole images. Targets (issue 3, docs/accuracy.md), on
+pixels hit by both renders and more than 2 pixels from an outline: mean absolute
+error < 1e-3, 99.9th percentile < 1e-2, depth relative error < 1e-4; coverage
+mismatches <= 0.5 % of all pixels.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from _helpers_accuracy import accuracy, assert_targets, lit_sphere_scene
+from conftest import SCENES
+
+import raycaster
+from raycaster import Box, Camera, Cone, Cylinder, Plane, Scene, SceneObject, Sphere
+from raycaster.reference import CAP_BASE, CAP_TOP, SIDE, intersect
+from raycaster.scene import object_tolerance
+from raycaster.shapes import CURVED
+from raycaster.transform import max_scale, rotate, scale, transform_points, translate
+
+
+def _hit(shape, origin, direction, transform=None):
+    scene = Scene(objects=[SceneObject(shape, transform=np.eye(4) if transform is None else transform)])
+    d = np.asarray(direction, dtype=np.float64)
+    hits = intersect(scene, np.asarray([origin], dtype=np.float64), (d / np.linalg.norm(d))[None])
+    return float(hits.t[0]), hits.normal[0], int(hits.part[0])
+
+
+# --- The reference itself, against hits worked out by hand -------------------------------------
+
+
+def test_reference_sphere_outside_and_inside():
+    t, n, _ = _hit(Sphere(center=(0, 0, -10), radius=2), (0, 0, 0), (0, 0, -1))
+    assert t == pytest.approx(8.0, abs=1e-12)
+    np.testing.assert_allclose(n, [0, 0, 1], atol=1e-12)
+    # From the centre: the far wall at t = r, its normal turned to face the ray origin.
+    t, n, _ = _hit(Sphere(center=(0, 0, -10), radius=2), (0, 0, -10), (0, 0, -1))
+    assert t == pytest.approx(2.0, abs=1e-12)
+    np.testing.assert_allclose(n, [0, 0, 1], atol=1e-12)
+    t, _, _ = _hit(Sphere(center=(0, 0, -10), radius=2), (0, 2.01, 0), (0, 0, -1))
+    assert t == math.inf
+
+
+def test_reference_plane_is_a_square():
+    plane = Plane(point=(0, -1, 0), normal=(0, 1, 0), size=4)
+    t, n, _ = _hit(plane, (1.9, 1, -1.9), (0, -1, 0))
+    assert t == pytest.approx(2.0)
+    np.testing.assert_allclose(n, [0, 1, 0])
+    assert _hit(plane, (2.1, 1, 0), (0, -1, 0))[0] == math.inf
+    assert _hit(plane, (0, 1, -2.1), (0, -1, 0))[0] == math.inf
+    # From below the normal is turned to face the viewer (two-sided).
+    t, n, _ = _hit(plane, (0, -3, 0), (0, 1, 0))
+    assert t == pytest.approx(2.0)
+    np.testing.assert_allclose(n, [0, -1, 0])
+
+
+def test_reference_box_slabs():
+    box = Box(center=(0, 0, 0), size=(2, 4, 6))
+    t, n, _ = _hit(box, (0, 0, 10), (0, 0, -1))
+    assert t == pytest.approx(7.0)
+    np.testing.assert_allclose(n, [0, 0, 1])
+    t, n, _ = _hit(box, (5, 1, 1), (-1, 0, 0))
+    assert t == pytest.approx(4.0)
+    np.testing.assert_allclose(n, [1, 0, 0])
+    assert _hit(box, (1.01, 0, 10), (0, 0, -1))[0] == math.inf
+    # Diagonal through the corner region: enters the y = 2 face at (0.5, 2, 0.5) from (2, 3.5, 2).
+    t, n, _ = _hit(box, (2, 3.5, 2), (-1, -1, -1))
+    assert t == pytest.approx(1.5 * math.sqrt(3))
+    np.testing.assert_allclose(n, [0, 1, 0])
+    # From inside: the exit face, normal facing the origin.
+    t, n, _ = _hit(box, (0, 0, 0), (0, 1, 0))
+    assert t == pytest.approx(2.0)
+    np.testing.assert_allclose(n, [0, -1, 0])
+
+
+def test_reference_cylinder_side_and_caps():
+    cyl = Cylinder(base=(0, 0, 0), top=(0, 2, 0), radius=1)
+    t, n, part = _hit(cyl, (0, 1, 5), (0, 0, -1))
+    assert (t, part) == (pytest.approx(4.0), SIDE)
+    np.testing.assert_allclose(n, [0, 0, 1], atol=1e-12)
+    t, n, part = _hit(cyl, (0.3, 5, 0.2), (0, -1, 0))
+    assert (t, part) == (pytest.approx(3.0), CAP_TOP)
+    np.testing.assert_allclose(n, [0, 1, 0])
+    t, n, part = _hit(cyl, (0.5, -3, 0), (0, 1, 0))
+    assert (t, part) == (pytest.approx(3.0), CAP_BASE)
+    np.testing.assert_allclose(n, [0, -1, 0])
+    assert _hit(cyl, (0, 2.01, 5), (0, 0, -1))[0] == math.inf
+    # Uncapped: a ray down the axis touches nothing; a slanted one meets the inner wall
+    # at (1, 2 - 1, 0), distance sqrt(2), with the normal facing back along the ray.
+    open_cyl = Cylinder(base=(0, 0, 0), top=(0, 2, 0), radius=1, capped=False)
+    assert _hit(open_cyl, (0, 5, 0), (0, -1, 0))[0] == math.inf
+    t, n, _ = _hit(open_cyl, (0, 2, 0), (1, -1, 0))
+    assert t == pytest.approx(math.sqrt(2))
+    np.testing.assert_allclose(n, [-1, 0, 0], atol=1e-12)
+
+
+def test_reference_cone_side_cap_and_one_nappe():
+    cone = Cone(base=(0, 0, 0), apex=(0, 2, 0), radius=1)
+    # At height 1 the radius is 0.5; the outward normal is along h * radial + r * axis = (0, 1, 2).
+    t, n, part = _hit(cone, (0, 1, 5), (0, 0, -1))
+    assert (t, part) == (pytest.approx(4.5), SIDE)
+    np.testing.assert_allclose(n, np.array([0, 1, 2]) / math.sqrt(5), atol=1e-12)
+    t, n, part = _hit(cone, (0.2, -3, 0), (0, 1, 0))
+    assert (t, part) == (pytest.approx(3.0), CAP_BASE)
+    np.testing.assert_allclose(n, [0, -1, 0])
+    # Above the apex the quadric has a second nappe (radius 0.5 at y = 3): not part of the cone.
+    assert _hit(cone, (0, 3, 5), (0, 0, -1))[0] == math.inf
+
+
+def test_reference_transform_ellipsoid():
+    # x^2/4 + y^2 + z^2 = 1: a unit sphere scaled by (2, 1, 1), then moved.
+    m = translate((0, 0, -5)) @ scale((2, 1, 1))
+    t, n, _ = _hit(Sphere(), (10, 0, -5), (-1, 0, 0), m)
+    assert t == pytest.approx(8.0)
+    np.testing.assert_allclose(n, [1, 0, 0], atol=1e-12)
+    # At (sqrt 2, sqrt 0.5, 0) the gradient (x / 4, y, 0) is the normal: the inverse transpose.
+    p = np.array([math.sqrt(2), math.sqrt(0.5), 0.0])
+    grad = np.array([p[0] / 4, p[1], 0.0])
+    grad /= np.linalg.norm(grad)
+    t, n, _ = _hit(Sphere(), p + 3 * grad + (0, 0, -5), -grad, m)
+    assert t == pytest.approx(3.0)
+    np.testing.assert_allclose(n, grad, atol=1e-12)
+    # A rotation turns the normal with it.
+    r = rotate((0, 0, 1), 90) @ scale((2, 1, 1))
+    t, n, _ = _hit(Sphere(), (0, 10, 0), (0, -1, 0), r)
+    assert t == pytest.approx(8.0)
+    np.testing.assert_allclose(n, [0, 1, 0], atol=1e-12)
+
+
+# --- Whole images against the reference -------------------------------------------------------
+
+TARGET_SCENES = [
+    ("lecture.toml", 320, 120),
+    ("spot-penumbra.toml", 320, 240),
+    ("primitives.toml", 320, 240),
+    ("primitives-ortho.toml", 320, 240),
+]
+
+
+@pytest.mark.parametrize(("name", "width", "height"), TARGET_SCENES)
+def test_accuracy_targets(name, width, height):
+    scene = raycaster.load_scene(SCENES / name)
+    acc, _ = accuracy(scene, width, height)
+    assert_targets(acc, name)
+
+
+@pytest.mark.parametrize("name", ["primitives.toml", "primitives-ortho.toml"])
+def test_accuracy_targets_with_samples(name):
+    # Both renderers shoot the same 4 jittered rays per pixel (render.pixel_samples).
+    scene = raycaster.load_scene(SCENES / name)
+    acc, _ = accuracy(scene, 240, 180, samples=4)
+    assert_targets(acc, f"{name} at 4 spp")
+
+
+def test_spot_penumbra_scene_exercises_the_penumbra():
+    # The comparison above means something only if the smoothstep's ramp is on screen:
+    # some hit pixels must get a spot factor strictly between 0 and 1.
+    scene = raycaster.load_scene(SCENES / "spot-penumbra.toml")
+    spot = scene.lights[0]
+    frame = raycaster.render(scene, 160, 120)
+    rows, cols = np.nonzero(frame.alpha > 0)
+    origins, directions = scene.camera.generate_rays(rows + 0.5, cols + 0.5, 160, 120)
+    forward = -scene.camera.basis()[2]
+    points = origins + (frame.depth[rows, cols] / (directions @ forward))[:, None] * directions
+    to_point = points - spot.position
+    theta = np.degrees(np.arccos(to_point @ spot.direction / np.linalg.norm(to_point, axis=1)))
+    in_ramp = (theta > spot.cutoff_deg - spot.penumbra_deg) & (theta < spot.cutoff_deg)
+    assert in_ramp.mean() > 0.1
+
+
+# --- Model no more than the scene needs --------------------------------------------------------
+
+
+def test_triangle_count_falls_with_distance_and_targets_hold():
+    counts = []
+    for distance in (1.6, 3.0, 6.0, 12.0, 24.0):
+        scene = lit_sphere_scene(eye=(0.0, 0.3, distance))
+        acc, prep = accuracy(scene, 160, 120)
+        assert_targets(acc, f"distance {distance}")
+        counts.append(prep.triangle_count)
+    assert all(a > b for a, b in itertools.pairwise(counts)), counts
+    assert counts[0] > 20 * counts[-1], counts
+
+
+def test_triangle_count_falls_as_orthographic_window_grows():
+    counts = []
+    for half in (1.2, 2.5, 5.0, 10.0):
+        scene = lit_sphere_scene()
+        scene.camera = Camera(type="orthographic", eye=(0, 0, 5), window=(-half * 4 / 3, half * 4 / 3, -half, half))
+        acc, prep = accuracy(scene, 160, 120)
+        assert_targets(acc, f"window half-height {half}")
+        counts.append(prep.triangle_count)
+    assert all(a > b for a, b in itertools.pairwise(counts)), counts
+
+
+def _gap_to_surface(shape, p: np.ndarray) -> np.ndarray:
+    """Distance, in object space, from points ``p`` (n, 3) just inside the shape to its true surface."""
+    if isinstance(shape, Sphere):
+        return shape.radius - np.linalg.norm(p - shape.center, axis=1)
+    axis, base = shape.axis, shape.base
+    rel = p - base
+    y = rel @ axis
+    radial = np.linalg.norm(rel - np.outer(y, axis), axis=1)
+    if isinstance(shape, Cylinder):
+        return shape.radius - radial
+    # Cone: the gap along the radial direction times the cosine of the half-angle.
+    h, r = shape.height, shape.radius
+    return (r * (h - y) / h - radial) * h / math.hypot(h, r)
+
+
+@pytest.mark.parametrize("tolerance_px", [1.0, 0.25, 0.05])
+def test_projected_gap_stays_below_tolerance(tolerance_px):
+    """Sample each curved triangle densely; its gap to the true surface, in pixels at its depth, < tolerance."""
+    scene = raycaster.load_scene(SCENES / "primitives.toml")
+    scene.image.tessellation_tolerance = tolerance_px
+    width, height = 320, 240
+    cam = scene.camera
+    _, _, w = cam.basis()
+    bary = np.array([(a, b) for a in np.linspace(0, 1, 9) for b in np.linspace(0, 1, 9) if a + b <= 1])
+    checked = 0
+    for obj in scene.objects:
+        tris = obj.shape.tessellate(object_tolerance(scene, obj, width, height))
+        faces = tris.faces[tris.part == CURVED]
+        if faces.size == 0:
+            continue
+        v = tris.vertices[faces]
+        p = (1 - bary.sum(1))[None, :, None] * v[:, None, 0] + bary[None, :, 0, None] * v[:, None, 1]
+        p = (p + bary[None, :, 1, None] * v[:, None, 2]).reshape(-1, 3)
+        # World gap <= object gap x the transform's largest stretch.
+        gap_world = _gap_to_surface(obj.shape, p) * max_scale(obj.transform)
+        depth = (cam.eye - transform_points(obj.transform, p)) @ w
+        pixel = np.array([cam.pixel_size_at(z, width, height) for z in depth])
+        assert gap_world.min() > -1e-9, f"{obj.name}: triangles outside the surface"
+        assert (gap_world / pixel).max() < tolerance_px, obj.name
+        checked += 1
+    assert checked == 3  # the ellipsoid, cylinder and cone sides; box, plane and caps are flat
+
+
+def test_tessellation_tolerance_is_an_image_setting(tmp_path):
+    text = (SCENES / "primitives.toml").read_text()
+    counts = {}
+    for tol in (2.0, 0.1):
+        path = tmp_path / f"tol{tol}.toml"
+        path.write_text(text.replace("[image]\n", f"[image]\ntessellation_tolerance = {tol}\n", 1))
+        scene = raycaster.load_scene(path)
+        assert scene.image.tessellation_tolerance == tol
+        counts[tol] = raycaster.prepare(scene, 320, 240).triangle_count
+    assert counts[0.1] > 4 * counts[2.0], counts
+
+
+def test_exact_normals_buy_accuracy_over_interpolated():
+    """What each normal mode buys: exact normals (and refined hits) meet the targets;
+    interpolated normals on the triangles' own hits err more, less as the tolerance shrinks."""
+    exact, _ = accuracy(lit_sphere_scene(eye=(0, 0.3, 4)), 160, 120)
+    assert_targets(exact, "exact normals")
+    smooth = {}
+    for tol in (0.25, 0.05):
+        scene = lit_sphere_scene(eye=(0, 0.3, 4), normals="smooth")
+        scene.image.tessellation_tolerance = tol
+        smooth[tol], _ = accuracy(scene, 160, 120)
+    assert smooth[0.25].mae > 10 * max(exact.mae, 1e-7)
+    assert smooth[0.05].mae < smooth[0.25].mae
+    assert smooth[0.05].p999 < smooth[0.25].p999
+    # Unrefined hits lie on the chords: depth is off by up to about tolerance x pixel / depth,
+    # 0.25 x 2 tan(20 deg) / 120 = 1.5e-3 here, far above the 1e-4 target.
+    assert smooth[0.25].depth_rel > 1e-4
