@@ -283,15 +283,37 @@ def intersect(scene: Scene, origins: np.ndarray, directions: np.ndarray, *, fram
     return ReferenceHits(t=t_best, normal=n_best, obj=obj_best, part=part_best)
 
 
-def camera_rays(scene: Scene, width: int, height: int, samples: int = 1) -> tuple[np.ndarray, np.ndarray]:
-    """The renderer's camera rays, relative to the eye: (H W samples, 3) origins and directions."""
-    rows, cols = pixel_samples(0, height, width, samples, scene.image.seed)
-    return scene.camera.generate_rays(rows, cols, width, height, relative=True)
+#: Rays per band of rows: bounds the memory of a 64-sample reference.
+BAND_RAYS = 1 << 17
+
+
+def camera_rays(
+    scene: Scene, width: int, height: int, samples: int = 1, rows: tuple[int, int] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The renderer's camera rays relative to the eye, (n, 3) origins and directions.
+
+    ``rows = (row0, row1)`` limits them to those image rows (default: all).
+    """
+    row0, row1 = rows or (0, height)
+    r, c = pixel_samples(row0, row1, width, samples, scene.image.seed)
+    return scene.camera.generate_rays(r, c, width, height, relative=True)
+
+
+def surface_labels(hits: ReferenceHits, samples: int = 1) -> np.ndarray:
+    """Which object part each pixel shows: ``obj * 16 + part``, from its samples' hits.
+
+    Returns (n_pixels,) int64 for hits of ``n_pixels * samples`` rays in pixel order:
+    the label where every sample of the pixel agrees, -1 where all miss, and -2
+    where they disagree (the pixel straddles an outline).
+    """
+    label = np.where(hits.obj >= 0, hits.obj * 16 + hits.part, -1).reshape(-1, samples)
+    same = (label == label[:, :1]).all(axis=1)
+    return np.where(same, label[:, 0], -2)
 
 
 def render_reference(
     scene: Scene, width: int | None = None, height: int | None = None, samples: int = 1
-) -> tuple[Frame, ReferenceHits]:
+) -> tuple[Frame, np.ndarray]:
     """Render a primitives-only scene exactly, to the same passes as :func:`raycaster.render`.
 
     Parameters
@@ -306,75 +328,73 @@ def render_reference(
     -------
     frame : Frame
         ``color``, ``alpha``, ``depth`` (nearest sample), ``normal`` and the three passes.
-    hits : ReferenceHits
-        Of every sample, ``(H W samples,)`` in row-major pixel order; reshape to
-        ``(H, W, samples)`` for per-pixel labels.
+    labels : (H, W) int64
+        :func:`surface_labels` of each pixel, for :func:`compare`.
 
     Examples
     --------
     >>> import raycaster  # doctest: +SKIP
     >>> from raycaster.reference import render_reference  # doctest: +SKIP
-    >>> ref, hits = render_reference(raycaster.load_scene("scenes/lecture.toml"), 160, 60)  # doctest: +SKIP
+    >>> ref, labels = render_reference(raycaster.load_scene("scenes/lecture.toml"), 160, 60)  # doctest: +SKIP
     """
     width = int(width or scene.image.width)
     height = int(height or scene.image.height)
+    frame = Frame.empty(height, width, scene.image.background)
+    frame.metadata = {"Software": "raycaster.reference", "raycaster:samples": samples}
+    labels = np.full((height, width), -1, np.int64)
+    band = max(1, BAND_RAYS // (width * samples))
+    for row0 in range(0, height, band):
+        row1 = min(row0 + band, height)
+        _render_rows(scene, frame, labels, width, height, samples, row0, row1)
+    return frame, labels
+
+
+def _render_rows(scene, frame, labels, width, height, samples, row0, row1) -> None:
     cam = scene.camera
-    o, d = camera_rays(scene, width, height, samples)
+    o, d = camera_rays(scene, width, height, samples, (row0, row1))
     hits = intersect(scene, o, d, frame_origin=cam.eye)
     lanes = np.flatnonzero(hits.obj >= 0)
     points = o[lanes] + hits.t[lanes, None] * d[lanes]
-    mats = [scene.material_of(obj) for obj in scene.objects]
+    mats = [scene.material_of(obj) for obj in scene.objects] or [None]
     which = hits.obj[lanes]
-    rho_a = np.array([m.ambient for m in mats])[which] if mats else np.zeros((0, 3))
-    rho_d = np.array([m.diffuse for m in mats])[which] if mats else np.zeros((0, 3))
-    rho_s = np.array([m.specular for m in mats])[which] if mats else np.zeros((0, 3))
-    alpha = np.array([m.shininess for m in mats])[which] if mats else np.zeros(0)
-    lights = [light.translated(-cam.eye) for light in scene.lights]
-    amb_h, dif_h, spe_h, _ = phong_model(points, hits.normal[lanes], -d[lanes], rho_a, rho_d, rho_s, alpha, lights)
 
-    n_rays = o.shape[0]
-    count = width * height
+    def table(attr: str) -> np.ndarray:
+        return np.array([getattr(m, attr) if m else np.zeros(3) for m in mats])[which]
+
+    lights = [light.translated(-cam.eye) for light in scene.lights]
+    alpha = np.array([m.shininess if m else 1.0 for m in mats])[which]
+    amb_h, dif_h, spe_h, _ = phong_model(
+        points, hits.normal[lanes], -d[lanes], table("ambient"), table("diffuse"), table("specular"), alpha, lights
+    )
+
+    count = (row1 - row0) * width
 
     def per_pixel(values: np.ndarray, fill: float) -> np.ndarray:
-        full = np.full((n_rays, *values.shape[1:]), fill)
+        full = np.full((o.shape[0], *values.shape[1:]), fill)
         full[lanes] = values
         return full.reshape((count, samples, *values.shape[1:]))
 
     _, _, w = cam.basis()
-    covered = (hits.obj >= 0).reshape(count, samples)
-    coverage = covered.mean(axis=1)
+    coverage = (hits.obj >= 0).reshape(count, samples).mean(axis=1)
     amb = per_pixel(amb_h, 0.0).mean(axis=1)
     dif = per_pixel(dif_h, 0.0).mean(axis=1)
     spe = per_pixel(spe_h, 0.0).mean(axis=1)
     color = amb + dif + spe + (1.0 - coverage)[:, None] * scene.image.background
     depth = per_pixel(-(points @ w), np.inf).min(axis=1)
     nrm = _unit(per_pixel(hits.normal[lanes], 0.0).sum(axis=1))
-
-    def img(x: np.ndarray) -> np.ndarray:
-        return x.reshape((height, width, *x.shape[1:])).astype(np.float32)
-
-    frame = Frame(
-        color=img(color),
-        alpha=img(coverage),
-        depth=img(depth),
-        normal=img(nrm),
-        ambient=img(amb),
-        diffuse=img(dif),
-        specular=img(spe),
-        metadata={"Software": "raycaster.reference", "raycaster:samples": samples},
-    )
-    return frame, hits
-
-
-def surface_labels(hits: ReferenceHits, width: int, height: int) -> np.ndarray:
-    """(H, W) int64: which object part each pixel shows, from :func:`render_reference`'s hits.
-
-    ``obj * 16 + part`` where every sample of the pixel agrees, -1 where all
-    samples miss, and -2 where they disagree (the pixel straddles an outline).
-    """
-    label = np.where(hits.obj >= 0, hits.obj * 16 + hits.part, -1).reshape(height * width, -1)
-    same = (label == label[:, :1]).all(axis=1)
-    return np.where(same, label[:, 0], -2).reshape(height, width)
+    shape = (row1 - row0, width)
+    sl = slice(row0, row1)
+    for name, value in (
+        ("color", color),
+        ("alpha", coverage),
+        ("depth", depth),
+        ("normal", nrm),
+        ("ambient", amb),
+        ("diffuse", dif),
+        ("specular", spe),
+    ):
+        getattr(frame, name)[sl] = value.reshape(shape + value.shape[1:])
+    labels[sl] = surface_labels(hits, samples).reshape(shape)
 
 
 def outline_distance_mask(labels: np.ndarray, margin: int = 2) -> np.ndarray:
@@ -390,12 +410,12 @@ def outline_distance_mask(labels: np.ndarray, margin: int = 2) -> np.ndarray:
     edge[1:] |= labels[:-1] != labels[1:]
     edge[:, :-1] |= labels[:, :-1] != labels[:, 1:]
     edge[:, 1:] |= labels[:, :-1] != labels[:, 1:]
-    near = edge.copy()
     h, w = labels.shape
-    for dr in range(-margin, margin + 1):
-        for dc in range(-margin, margin + 1):
-            src = edge[max(0, -dr) : h - max(0, dr), max(0, -dc) : w - max(0, dc)]
-            near[max(0, dr) : h - max(0, -dr) if dr < 0 else h, max(0, dc) : w - max(0, -dc) if dc < 0 else w] |= src
+    padded = np.pad(edge, margin)
+    near = np.zeros_like(edge)
+    for dr in range(2 * margin + 1):
+        for dc in range(2 * margin + 1):
+            near |= padded[dr : dr + h, dc : dc + w]
     return ~near
 
 
@@ -454,7 +474,7 @@ def compare(frame: Frame, ref: Frame, labels: np.ndarray, *, margin: int = 2) ->
     frame, ref : Frame
         The render under test and :func:`render_reference`'s frame.
     labels : (H, W) int
-        :func:`surface_labels` of the reference.
+        The reference's labels (from :func:`render_reference`).
     margin : int
         Pixels within this distance of an outline are left out of the error statistics.
 

@@ -8,7 +8,7 @@ import numpy as np
 
 import raycaster
 from raycaster import Camera, ImageSettings, Light, Material, Scene, SceneObject, Sphere
-from raycaster.reference import Accuracy, compare, render_reference, surface_labels
+from raycaster.reference import Accuracy, compare, render_reference
 from raycaster.transform import translate
 
 #: The targets of issue 3 (docs/accuracy.md), on pixels hit in both renders and
@@ -23,8 +23,8 @@ def accuracy(scene: Scene, width: int, height: int, samples: int = 1, **prepare_
     """Render ``scene`` and its analytic reference at the same rays; compare them."""
     prep = raycaster.prepare(scene, width, height, **prepare_options)
     frame = raycaster.render(scene, width, height, samples, prepared=prep)
-    ref, hits = render_reference(scene, width, height, samples)
-    return compare(frame, ref, surface_labels(hits, width, height)), prep
+    ref, labels = render_reference(scene, width, height, samples)
+    return compare(frame, ref, labels), prep
 
 
 def assert_targets(acc: Accuracy, what: str = "") -> None:
