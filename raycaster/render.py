@@ -29,6 +29,7 @@ from .errors import SceneError
 from .film import Frame
 from .lights import Light
 from .materials import Material
+from .resources import check_render_memory
 from .scene import Scene, object_tolerance
 from .shading import LightTerms, phong_model
 from .shapes import CURVED
@@ -478,6 +479,7 @@ def render(
     if width < 1 or height < 1 or samples < 1:
         raise SceneError(f"image: width, height and samples must be at least 1, got {width}, {height}, {samples}")
     threads = int(threads or default_threads())
+    check_render_memory(width, height, samples, threads=threads, band_pixels=BAND_PIXELS)  # before any work
     if prepared is None or (prepared.width, prepared.height) != (width, height) or prepared.scene is not scene:
         prepared = prepare(scene, width, height)
     frame = Frame.empty(height, width, scene.image.background)

@@ -1,0 +1,180 @@
+"""How much memory a render needs, and refusing one this machine cannot hold.
+
+A render that runs out of memory half way is the worst answer to a typo such as
+``width = 640000``: the machine swaps, the kernel kills the process, and nothing
+says why. :func:`check_render_memory` is called by :func:`raycaster.render.render`
+before any work, and raises :class:`raycaster.errors.SceneError` with the
+estimate and the limit when the request does not fit.
+
+The estimate counts what grows with the request, not the fixed cost of the
+libraries or the scene's geometry (tessellation is capped per primitive; a mesh
+file's size is the user's to see):
+
+* the frame: :data:`FRAME_BYTES_PER_PIXEL` for the 15 float32 channels of
+  :class:`raycaster.film.Frame`, and as much again for the contiguous copy the
+  EXR writer hands to OpenImageIO. A streaming writer, which sends finished
+  bands to the file and keeps no whole frame, passes ``streaming=True`` and
+  this term drops out;
+* the bands in flight: each worker thread holds one band of rays and its
+  float64 working arrays, :data:`BYTES_PER_RAY` per ray.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+from pathlib import Path
+
+from .errors import SceneError
+
+#: float32 bytes per pixel of a :class:`raycaster.film.Frame` (colour 3, alpha,
+#: depth, normal 3, ambient 3, diffuse 3, specular 3).
+FRAME_BYTES_PER_PIXEL = 15 * 4
+#: The EXR writer's copy of the frame as one (H, W, 15) array.
+OUTPUT_BYTES_PER_PIXEL = 15 * 4
+#: Working set per ray in flight: the ray, Embree's hit record and the float64
+#: surface and shading arrays, with room to spare (measured peaks are lower).
+BYTES_PER_RAY = 512
+#: The environment variable that caps the memory a render may plan to use, in
+#: bytes or with a K, M, G or T suffix (powers of 1024), e.g. ``2G``.
+LIMIT_VARIABLE = "RAYCASTER_MEMORY_LIMIT"
+
+_SUFFIX = {"": 1, "K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}
+
+
+def estimate_render_bytes(
+    width: int,
+    height: int,
+    samples: int,
+    *,
+    threads: int = 1,
+    streaming: bool = False,
+    band_pixels: int = 16384,
+) -> int:
+    """Bytes a render of this size needs beyond the fixed cost of the libraries.
+
+    Parameters
+    ----------
+    width, height, samples : int
+        The image size in pixels and the samples per pixel.
+    threads : int
+        Worker threads, each holding one band of rays.
+    streaming : bool
+        True when finished bands go straight to the file, so no whole frame is
+        ever held.
+    band_pixels : int
+        Rays a band aims at (:data:`raycaster.render.BAND_PIXELS`); a band is at
+        least one whole row of ``width * samples`` rays.
+
+    Examples
+    --------
+    >>> estimate_render_bytes(640, 480, 1) // 2**20
+    42
+    >>> estimate_render_bytes(640, 480, 1, streaming=True) // 2**20
+    7
+    """
+    rays_per_row = width * samples
+    band_rows = min(height, max(1, band_pixels // max(1, rays_per_row)))
+    band_rays = band_rows * rays_per_row
+    in_flight = min(threads, math.ceil(height / band_rows)) * band_rays
+    frame = 0 if streaming else width * height * (FRAME_BYTES_PER_PIXEL + OUTPUT_BYTES_PER_PIXEL)
+    return frame + in_flight * BYTES_PER_RAY
+
+
+def available_memory() -> tuple[int | None, str]:
+    """The memory a render may use, in bytes, and where that figure comes from.
+
+    The smallest of: :data:`LIMIT_VARIABLE` if set, the cgroup's limit less its
+    usage (containers), and the kernel's ``MemAvailable``. ``(None, reason)``
+    when none of them can be read (not Linux), in which case nothing is refused.
+    """
+    candidates: list[tuple[int, str]] = []
+    setting = os.environ.get(LIMIT_VARIABLE, "").strip()
+    if setting:
+        candidates.append((parse_size(setting), f"the {LIMIT_VARIABLE} setting"))
+    cgroup = _cgroup_headroom()
+    if cgroup is not None:
+        candidates.append((cgroup, "this container's memory limit"))
+    meminfo = _meminfo_available()
+    if meminfo is not None:
+        candidates.append((meminfo, "available memory"))
+    if not candidates:
+        return None, "unknown"
+    return min(candidates)
+
+
+def check_render_memory(
+    width: int,
+    height: int,
+    samples: int,
+    *,
+    threads: int = 1,
+    streaming: bool = False,
+    band_pixels: int = 16384,
+) -> None:
+    """Raise :class:`SceneError` if a render of this size would not fit in memory.
+
+    The message gives the estimate and the limit, e.g. ``image: 100000 x 100000
+    pixels at 1 sample per pixel need about 1.1 TiB of memory, more than the
+    21.8 GiB of available memory; lower the width, height or samples``.
+    """
+    need = estimate_render_bytes(width, height, samples, threads=threads, streaming=streaming, band_pixels=band_pixels)
+    limit, source = available_memory()
+    if limit is not None and need > limit:
+        per = "sample" if samples == 1 else "samples"
+        raise SceneError(
+            f"image: {width} x {height} pixels at {samples} {per} per pixel need about "
+            f"{format_bytes(need)} of memory, more than the {format_bytes(limit)} of {source}; "
+            "lower the width, height or samples"
+        )
+
+
+def parse_size(text: str) -> int:
+    """``"2G"`` -> 2147483648; plain digits are bytes."""
+    m = re.fullmatch(r"\s*(\d+(?:\.\d+)?)\s*([KMGT]?)i?B?\s*", text, re.IGNORECASE)
+    if m is None:
+        raise SceneError(f"{LIMIT_VARIABLE}: expected a size such as 2G or 500M, got {text!r}")
+    return int(float(m.group(1)) * _SUFFIX[m.group(2).upper()])
+
+
+def format_bytes(n: int) -> str:
+    """``1536`` -> ``"1.5 KiB"``."""
+    value = float(n)
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if value < 1024 or unit == "PiB":
+            return f"{value:.0f} {unit}" if unit == "B" else f"{value:.1f} {unit}"
+        value /= 1024
+    raise AssertionError("unreachable")
+
+
+def _meminfo_available() -> int | None:
+    try:
+        text = Path("/proc/meminfo").read_text()
+    except OSError:
+        return None
+    m = re.search(r"^MemAvailable:\s+(\d+) kB", text, re.MULTILINE)
+    return int(m.group(1)) * 1024 if m else None
+
+
+def _cgroup_headroom() -> int | None:
+    """cgroup v2 ``memory.max - memory.current`` (or v1's limit less usage); None if unlimited."""
+    for limit_file, usage_file in (
+        ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),
+        ("/sys/fs/cgroup/memory/memory.limit_in_bytes", "/sys/fs/cgroup/memory/memory.usage_in_bytes"),
+    ):
+        try:
+            limit_text = Path(limit_file).read_text().strip()
+            usage = int(Path(usage_file).read_text().strip())
+        except (OSError, ValueError):
+            continue
+        if limit_text == "max":
+            return None
+        try:
+            limit = int(limit_text)
+        except ValueError:
+            continue
+        if limit >= 2**60:  # v1 writes "no limit" as a page-rounded 2**63 - 1
+            return None
+        return max(0, limit - usage)
+    return None
