@@ -1,0 +1,850 @@
+"""glTF 2.0 files: meshes, cameras, ``KHR_lights_punctual`` lights and PBR materials.
+
+A ``.gltf`` (JSON with external or embedded buffers) or ``.glb`` (binary) file
+becomes a :class:`raycaster.scene.Scene` (:func:`load_gltf_scene`), or, for
+``shape = "mesh"`` in a TOML scene, one triangle set with per-face materials
+(:func:`load_gltf_mesh`). The file is read here rather than through trimesh,
+which reads only the first perspective camera and only from its node's local
+matrix, does not interpret lights, and rounds material colours to uint8.
+
+Every node of the default scene is walked with its world transform
+(``parent @ local``, column vectors). What each glTF quantity becomes, and what is
+lost, is in ``docs/formats.md``; in short:
+
+- camera: ``eye`` at the node's origin, looking along its local -Z with +Y up;
+  ``yfov`` -> ``fov``; ``xmag``/``ymag`` -> ``window = (-xmag, xmag, -ymag, ymag)``;
+  the image is 480 pixels high and as wide as ``aspectRatio`` (or ``xmag/ymag``) says.
+- lights: ``I_d = I_s = color * intensity / pi`` (so ``I_d rho_d max(0, s.n)`` is
+  glTF's Lambertian ``baseColor / pi * E`` for a dielectric); point and spot lights
+  fall off as ``1 / d^2`` (``attenuation = (0, 0, 1)``); a spot's outer cone is
+  ``cutoff`` and the band between the inner and the outer cone is ``penumbra``.
+- materials: ``rho_d = rho_a = baseColor``, ``rho_s = mix(0.04, baseColor, metallic)``,
+  ``alpha = (2 / roughness^4 - 2) / 4`` (the Blinn-Phong exponent of GGX's
+  ``roughness^2``, over 4 for ``r.v`` instead of ``n.h``) clamped to [1, 1000].
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import json
+import math
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+from urllib.parse import unquote
+
+import numpy as np
+
+from .camera import Camera
+from .errors import SceneError
+from .lights import Light
+from .materials import Material
+from .scene import DEFAULT_MATERIAL, ImageSettings, Scene, SceneObject
+from .shapes import FLAT, Mesh, TriangleSet
+from .transform import transform_normals, transform_points
+
+GLTF_SUFFIXES = (".gltf", ".glb")
+
+#: Image height when neither the file nor the caller gives one; the width follows
+#: the camera's aspect ratio (4:3 when it has none).
+DEFAULT_HEIGHT = 480
+DEFAULT_ASPECT = 4.0 / 3.0
+#: ``I = color * intensity * LIGHT_SCALE``: glTF's Lambertian BRDF is ``baseColor / pi``.
+LIGHT_SCALE = 1.0 / math.pi
+#: Shininess range for the roughness mapping (MTL's ``Ns`` range, above 1).
+MIN_SHININESS = 1.0
+MAX_SHININESS = 1000.0
+#: A dielectric's reflectance at normal incidence, glTF's ``F0``.
+DIELECTRIC_F0 = 0.04
+#: When the file has no camera: vertical field of view and the direction, from
+#: the centre of the bounds, in which the eye is placed (in front, above, to the right).
+DEFAULT_FOV_DEG = 45.0
+DEFAULT_VIEW_DIRECTION = (0.5, 0.5, 1.0)
+#: When the file has no lights: a white directional headlight along the view,
+#: with a little ambient light.
+HEADLIGHT_INTENSITY = 1.0
+HEADLIGHT_AMBIENT = 0.1
+
+#: Extensions that change geometry in a way this reader cannot follow.
+UNSUPPORTED_REQUIRED = ("KHR_draco_mesh_compression", "EXT_meshopt_compression", "EXT_mesh_gpu_instancing")
+
+_COMPONENT_TYPES = {
+    5120: np.dtype("<i1"),
+    5121: np.dtype("<u1"),
+    5122: np.dtype("<i2"),
+    5123: np.dtype("<u2"),
+    5125: np.dtype("<u4"),
+    5126: np.dtype("<f4"),
+}
+_COMPONENTS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
+_TRIANGLES, _STRIP, _FAN = 4, 5, 6
+_GLB_MAGIC = b"glTF"
+_CHUNK_JSON, _CHUNK_BIN = 0x4E4F534A, 0x004E4942
+
+
+@dataclass
+class GltfFile:
+    """A parsed glTF document and its binary buffers.
+
+    Attributes
+    ----------
+    path : Path
+    doc : dict
+        The JSON.
+    glb_bin : bytes or None
+        The BIN chunk of a ``.glb``.
+    label : str
+        Prefix of messages (the file, and for ``shape = "mesh"`` the key path).
+    """
+
+    path: Path
+    doc: dict
+    glb_bin: bytes | None = None
+    label: str = ""
+    _buffers: dict[int, bytes] = field(default_factory=dict)
+    _materials: dict[int | None, Material] = field(default_factory=dict)
+
+    # -- small checked readers -------------------------------------------------
+
+    def error(self, where: str, what: str) -> SceneError:
+        return SceneError(f"{self.label}: {where}: {what}" if where else f"{self.label}: {what}")
+
+    def items(self, key: str) -> list:
+        value = self.doc.get(key, [])
+        if not isinstance(value, list):
+            raise self.error(key, f"expected an array, got {type(value).__name__}")
+        return value
+
+    def item(self, key: str, index, where: str) -> dict:
+        items = self.items(key)
+        if not (isinstance(index, int) and not isinstance(index, bool) and 0 <= index < len(items)):
+            raise self.error(where, f"{key} {index!r} does not exist (the file has {len(items)})")
+        value = items[index]
+        if not isinstance(value, dict):
+            raise self.error(f"{key}[{index}]", "expected an object")
+        return value
+
+    def number(self, obj: dict, key: str, default, where: str, *, lo=None, hi=None) -> float:
+        value = obj.get(key, default)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise self.error(f"{where}.{key}", f"expected a finite number, got {value!r}")
+        if (lo is not None and value < lo) or (hi is not None and value > hi):
+            raise self.error(f"{where}.{key}", f"expected a number in [{lo}, {hi}], got {value!r}")
+        return float(value)
+
+    def integer(self, obj: dict, key: str, default, where: str) -> int:
+        value = obj.get(key, default)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise self.error(f"{where}.{key}", f"expected a whole number >= 0, got {value!r}")
+        return value
+
+    def vector(self, obj: dict, key: str, default, n: int, where: str) -> np.ndarray:
+        value = obj.get(key, default)
+        if not (
+            isinstance(value, list)
+            and len(value) == n
+            and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in value)
+        ):
+            raise self.error(f"{where}.{key}", f"expected an array of {n} finite numbers, got {value!r}")
+        return np.array(value, dtype=np.float64)
+
+    # -- buffers and accessors -----------------------------------------------------
+
+    def buffer(self, index: int, where: str) -> bytes:
+        if index in self._buffers:
+            return self._buffers[index]
+        buf = self.item("buffers", index, where)
+        bwhere = f"buffers[{index}]"
+        length = self.integer(buf, "byteLength", None, bwhere)
+        uri = buf.get("uri")
+        if uri is None:
+            if self.glb_bin is None:
+                raise self.error(bwhere, "has no uri, and the file has no GLB binary chunk")
+            data = self.glb_bin
+        elif not isinstance(uri, str):
+            raise self.error(f"{bwhere}.uri", f"expected a string, got {uri!r}")
+        elif uri.startswith("data:"):
+            head, _, payload = uri.partition(",")
+            if not head.endswith(";base64"):
+                raise self.error(f"{bwhere}.uri", "a data URI must be base64-encoded")
+            try:
+                data = base64.b64decode(payload, validate=True)
+            except (binascii.Error, ValueError):
+                raise self.error(f"{bwhere}.uri", "invalid base64 data") from None
+        elif "://" in uri:
+            raise self.error(f"{bwhere}.uri", f"expected a local file, got the URL {uri!r} (URLs are not followed)")
+        else:
+            file = self.path.parent / unquote(uri)
+            try:
+                data = file.read_bytes()
+            except OSError as exc:
+                raise self.error(f"{bwhere}.uri", f"cannot read {file}: {exc.strerror or exc}") from None
+        if len(data) < length:
+            raise self.error(bwhere, f"holds {len(data)} bytes, but byteLength is {length}")
+        self._buffers[index] = data
+        return data
+
+    def _view(self, view_index, offset: int, count: int, dtype: np.dtype, ncomp: int, where: str) -> np.ndarray:
+        """``count`` elements of ``ncomp`` components from a buffer view, honouring its stride."""
+        view = self.item("bufferViews", view_index, where)
+        vwhere = f"bufferViews[{view_index}]"
+        data = self.buffer(self.integer(view, "buffer", None, vwhere), vwhere)
+        v_offset = self.integer(view, "byteOffset", 0, vwhere)
+        v_length = self.integer(view, "byteLength", None, vwhere)
+        element = dtype.itemsize * ncomp
+        stride = self.integer(view, "byteStride", 0, vwhere) or element
+        if stride < element:
+            raise self.error(f"{vwhere}.byteStride", f"{stride} is smaller than an element ({element} bytes)")
+        end = offset + (stride * (count - 1) + element if count else 0)
+        if end > v_length or v_offset + v_length > len(data):
+            raise self.error(where, f"reads past the end of {vwhere} ({end} > {v_length} bytes)")
+        if count == 0:
+            return np.zeros((0, ncomp), dtype)
+        strided = np.ndarray(
+            (count, ncomp), dtype=dtype, buffer=data, offset=v_offset + offset, strides=(stride, dtype.itemsize)
+        )
+        return strided.copy()
+
+    def accessor(self, index, where: str, *, indices: bool = False) -> np.ndarray:
+        """Accessor ``index`` as a (count, components) array: float64, or int64 with ``indices``."""
+        acc = self.item("accessors", index, where)
+        awhere = f"accessors[{index}]"
+        ctype = acc.get("componentType")
+        if ctype not in _COMPONENT_TYPES:
+            raise self.error(f"{awhere}.componentType", f"unknown component type {ctype!r}")
+        kind = acc.get("type")
+        if kind not in _COMPONENTS:
+            raise self.error(f"{awhere}.type", f"unknown type {kind!r}")
+        dtype, ncomp = _COMPONENT_TYPES[ctype], _COMPONENTS[kind]
+        count = self.integer(acc, "count", None, awhere)
+        if "bufferView" in acc:
+            values = self._view(
+                acc["bufferView"], self.integer(acc, "byteOffset", 0, awhere), count, dtype, ncomp, awhere
+            )
+        else:
+            values = np.zeros((count, ncomp), dtype)
+        sparse = acc.get("sparse")
+        if isinstance(sparse, dict):
+            values = values.copy()
+            swhere = f"{awhere}.sparse"
+            n = self.integer(sparse, "count", None, swhere)
+            idx, val = sparse.get("indices", {}), sparse.get("values", {})
+            itype = _COMPONENT_TYPES.get(idx.get("componentType"))
+            if itype is None or itype.kind != "u":
+                raise self.error(f"{swhere}.indices.componentType", "expected an unsigned integer type")
+            at = self._view(idx.get("bufferView"), self.integer(idx, "byteOffset", 0, swhere), n, itype, 1, swhere)
+            at = at[:, 0].astype(np.int64)
+            if n and (at.max() >= count):
+                raise self.error(f"{swhere}.indices", f"index {int(at.max())} is past the accessor's {count} elements")
+            values[at] = self._view(
+                val.get("bufferView"), self.integer(val, "byteOffset", 0, swhere), n, dtype, ncomp, swhere
+            )
+        if indices:
+            if dtype.kind not in "u":
+                raise self.error(awhere, "indices must be unsigned integers")
+            return values.astype(np.int64)
+        out = values.astype(np.float64)
+        if acc.get("normalized") and dtype.kind in "iu":
+            top = float(np.iinfo(dtype).max)
+            out = np.maximum(out / top, -1.0)
+        if not np.isfinite(out).all():
+            raise self.error(awhere, "holds NaN or infinite values")
+        return out
+
+    # -- materials -------------------------------------------------------------------
+
+    def material(self, index: int | None, where: str) -> Material:
+        """The :class:`Material` of glTF material ``index`` (None: raycaster's default grey)."""
+        if index not in self._materials:
+            if index is None:
+                self._materials[None] = DEFAULT_MATERIAL
+            else:
+                self._materials[index] = pbr_material(self, self.item("materials", index, where), index)
+        return self._materials[index]
+
+
+def pbr_material(gltf: GltfFile, m: dict, index: int) -> Material:
+    """Map a glTF metallic-roughness material onto the lecture's coefficients (module docstring)."""
+    where = f"materials[{index}]"
+    pbr = m.get("pbrMetallicRoughness", {})
+    if not isinstance(pbr, dict):
+        raise gltf.error(f"{where}.pbrMetallicRoughness", "expected an object")
+    pwhere = f"{where}.pbrMetallicRoughness"
+    base = np.clip(gltf.vector(pbr, "baseColorFactor", [1.0, 1.0, 1.0, 1.0], 4, pwhere)[:3], 0.0, 1.0)
+    metallic = gltf.number(pbr, "metallicFactor", 1.0, pwhere, lo=0.0, hi=1.0)
+    roughness = gltf.number(pbr, "roughnessFactor", 1.0, pwhere, lo=0.0, hi=1.0)
+    name = m.get("name") if isinstance(m.get("name"), str) and m.get("name") else where
+    extensions = m.get("extensions") if isinstance(m.get("extensions"), dict) else {}
+    if "KHR_materials_unlit" in extensions:
+        # Unlit: the flat base colour, as MTL's illum 0.
+        return Material(ambient=base, diffuse=np.zeros(3), specular=np.zeros(3), shininess=1.0, name=name)
+    return Material(
+        ambient=base,
+        diffuse=base,
+        specular=DIELECTRIC_F0 * (1.0 - metallic) + base * metallic,
+        shininess=roughness_to_shininess(roughness),
+        name=name,
+    )
+
+
+def roughness_to_shininess(roughness: float) -> float:
+    """Phong ``alpha`` for a glTF ``roughness``: ``(2 / roughness^4 - 2) / 4``, clamped to [1, 1000].
+
+    GGX with ``a = roughness^2`` is close to Blinn-Phong with exponent ``2 / a^2 - 2``;
+    ``(n.h)^e`` is close to ``(r.v)^(e / 4)`` near the highlight, since the angle
+    between ``n`` and ``h`` is half that between ``r`` and ``v``.
+
+    Examples
+    --------
+    >>> roughness_to_shininess(0.5), roughness_to_shininess(1.0), roughness_to_shininess(0.0)
+    (7.5, 1.0, 1000.0)
+    """
+    a2 = float(roughness) ** 4
+    if a2 <= 0.0:
+        return MAX_SHININESS
+    return float(min(max((2.0 / a2 - 2.0) / 4.0, MIN_SHININESS), MAX_SHININESS))
+
+
+# -- reading the file ------------------------------------------------------------
+
+
+def read_gltf(path: str | Path, label: str | None = None) -> GltfFile:
+    """Read a ``.gltf`` or ``.glb`` file (JSON, and the GLB binary chunk).
+
+    Raises
+    ------
+    SceneError
+        Unreadable file, invalid JSON or GLB, not glTF 2.0, or a required
+        extension this reader cannot follow.
+    """
+    path = Path(path)
+    label = str(path) if label is None else label
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise SceneError(f"{label}: cannot read glTF file: {exc.strerror or exc}") from None
+    glb_bin = None
+    if raw[:4] == _GLB_MAGIC:
+        raw, glb_bin = _split_glb(raw, label)
+    elif path.suffix.lower() == ".glb":
+        raise SceneError(f"{label}: not a GLB file (it does not start with 'glTF')")
+    try:
+        doc = json.loads(raw.decode("utf-8-sig"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise SceneError(f"{label}: invalid glTF JSON: {exc}") from None
+    if not isinstance(doc, dict):
+        raise SceneError(f"{label}: invalid glTF: the top level is not a JSON object")
+    version = doc.get("asset", {}).get("version") if isinstance(doc.get("asset"), dict) else None
+    if not (isinstance(version, str) and version.startswith("2")):
+        raise SceneError(f"{label}: asset.version: expected glTF 2.x, got {version!r}")
+    required = doc.get("extensionsRequired", [])
+    blocked = [e for e in required if e in UNSUPPORTED_REQUIRED] if isinstance(required, list) else []
+    if blocked:
+        raise SceneError(f"{label}: extensionsRequired: {', '.join(blocked)} is not supported (export without it)")
+    return GltfFile(path=path, doc=doc, glb_bin=glb_bin, label=label)
+
+
+def _split_glb(raw: bytes, label: str) -> tuple[bytes, bytes | None]:
+    if len(raw) < 20:
+        raise SceneError(f"{label}: truncated GLB file ({len(raw)} bytes)")
+    _, version, length = struct.unpack_from("<4sII", raw, 0)
+    if version != 2:
+        raise SceneError(f"{label}: GLB version {version}; only glTF 2 is supported")
+    if length > len(raw):
+        raise SceneError(f"{label}: truncated GLB file ({len(raw)} of {length} bytes)")
+    chunks = []
+    offset = 12
+    while offset + 8 <= length:
+        size, kind = struct.unpack_from("<II", raw, offset)
+        if offset + 8 + size > length:
+            raise SceneError(f"{label}: GLB chunk at byte {offset} runs past the end of the file")
+        chunks.append((kind, raw[offset + 8 : offset + 8 + size]))
+        offset += 8 + size + (-size % 4)
+    if not chunks or chunks[0][0] != _CHUNK_JSON:
+        raise SceneError(f"{label}: the first GLB chunk is not JSON")
+    binary = next((data for kind, data in chunks[1:] if kind == _CHUNK_BIN), None)
+    return chunks[0][1], binary
+
+
+# -- the node tree -----------------------------------------------------------------
+
+
+def _quaternion_matrix(q: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation of the unit quaternion ``(x, y, z, w)``."""
+    norm = np.linalg.norm(q)
+    x, y, z, w = q / norm if norm > 0 else (0.0, 0.0, 0.0, 1.0)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def local_matrix(gltf: GltfFile, node: dict, where: str) -> np.ndarray:
+    """A node's (4, 4) local transform: its ``matrix`` (column-major) or ``T @ R @ S``."""
+    if "matrix" in node:
+        return gltf.vector(node, "matrix", None, 16, where).reshape(4, 4).T
+    m = np.eye(4)
+    t = gltf.vector(node, "translation", [0.0, 0.0, 0.0], 3, where)
+    r = gltf.vector(node, "rotation", [0.0, 0.0, 0.0, 1.0], 4, where)
+    s = gltf.vector(node, "scale", [1.0, 1.0, 1.0], 3, where)
+    m[:3, :3] = _quaternion_matrix(r) * s[None, :]
+    m[:3, 3] = t
+    return m
+
+
+@dataclass
+class NodeInstance:
+    """A node of the default scene with its world transform (world from node)."""
+
+    index: int
+    node: dict
+    world: np.ndarray
+    name: str
+
+
+def scene_nodes(gltf: GltfFile) -> list[NodeInstance]:
+    """Every node of the default scene, depth first in file order, with its world matrix.
+
+    The default scene is ``scene``, else ``scenes[0]``; a file without scenes
+    shows every root node (those no node lists as a child).
+    """
+    nodes = gltf.items("nodes")
+    scenes = gltf.items("scenes")
+    if scenes:
+        index = gltf.doc.get("scene", 0)
+        roots = gltf.item("scenes", index, "scene").get("nodes", [])
+    else:
+        children = {c for n in nodes if isinstance(n, dict) for c in n.get("children", []) if isinstance(c, int)}
+        roots = [i for i in range(len(nodes)) if i not in children]
+    if not isinstance(roots, list):
+        raise gltf.error("scenes", "nodes: expected an array")
+    out: list[NodeInstance] = []
+
+    def visit(i, parent: np.ndarray, path: tuple[int, ...], where: str) -> None:
+        node = gltf.item("nodes", i, where)
+        if i in path:
+            raise gltf.error(f"nodes[{i}]", "is its own ancestor (the node hierarchy has a cycle)")
+        nwhere = f"nodes[{i}]"
+        world = parent @ local_matrix(gltf, node, nwhere)
+        name = node.get("name") if isinstance(node.get("name"), str) and node.get("name") else nwhere
+        out.append(NodeInstance(i, node, world, name))
+        children = node.get("children", [])
+        if not isinstance(children, list):
+            raise gltf.error(f"{nwhere}.children", "expected an array")
+        for c in children:
+            visit(c, world, (*path, i), f"{nwhere}.children")
+
+    for r in roots:
+        visit(r, np.eye(4), (), "scenes")
+    return out
+
+
+# -- meshes ---------------------------------------------------------------------------
+
+
+def _primitive_faces(gltf: GltfFile, prim: dict, n_vertices: int, where: str) -> np.ndarray | None:
+    """(F, 3) triangle indices of a primitive; None for points and lines."""
+    mode = prim.get("mode", _TRIANGLES)
+    if mode not in (_TRIANGLES, _STRIP, _FAN):
+        return None
+    if "indices" in prim:
+        flat = gltf.accessor(prim["indices"], f"{where}.indices", indices=True)[:, 0]
+    else:
+        flat = np.arange(n_vertices, dtype=np.int64)
+    if mode == _TRIANGLES:
+        return flat[: flat.size - flat.size % 3].reshape(-1, 3)
+    k = np.arange(max(flat.size - 2, 0))
+    if mode == _STRIP:
+        # Every other triangle of a strip is flipped back to counter-clockwise.
+        odd = k % 2 == 1
+        a = np.where(odd, flat[k + 1], flat[k])
+        b = np.where(odd, flat[k], flat[k + 1])
+        return np.stack([a, b, flat[k + 2]], axis=1)
+    return np.stack([flat[k + 1], flat[k + 2], np.full(k.size, flat[0] if flat.size else 0)], axis=1)
+
+
+def _flat_normals(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each triangle with its own three vertices, all carrying its face normal.
+
+    glTF: "When normals are not specified, client implementations MUST calculate
+    flat normals."
+    """
+    tri = vertices[faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    n = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+    count = faces.shape[0]
+    return tri.reshape(-1, 3), np.arange(3 * count, dtype=np.int64).reshape(count, 3), np.repeat(n, 3, axis=0)
+
+
+def mesh_triangles(gltf: GltfFile, mesh_index: int, *, normals: str = "auto", where: str = "") -> TriangleSet | None:
+    """All triangle primitives of glTF mesh ``mesh_index`` as one :class:`TriangleSet` in mesh space.
+
+    Parameters
+    ----------
+    normals : {"auto", "smooth", "flat"}
+        ``auto``: the file's ``NORMAL`` where a primitive has it, flat normals where
+        not (as glTF requires). ``smooth``: computed crease-preserving normals.
+        ``flat``: the triangle normal.
+
+    Returns
+    -------
+    TriangleSet or None
+        None when the mesh has no triangles (only points or lines).
+    """
+    from .meshes import _smooth_normals, per_face_materials, validate_triangles
+
+    mesh = gltf.item("meshes", mesh_index, where)
+    mwhere = f"meshes[{mesh_index}]"
+    primitives = mesh.get("primitives", [])
+    if not isinstance(primitives, list):
+        raise gltf.error(f"{mwhere}.primitives", "expected an array")
+    all_v, all_f, all_n, parts = [], [], [], []
+    offset = 0
+    for p, prim in enumerate(primitives):
+        pwhere = f"{mwhere}.primitives[{p}]"
+        if not isinstance(prim, dict) or not isinstance(prim.get("attributes"), dict):
+            raise gltf.error(pwhere, "expected an object with attributes")
+        attributes = prim["attributes"]
+        if "POSITION" not in attributes:
+            continue  # nothing to place (the spec allows it, for extensions)
+        vertices = gltf.accessor(attributes["POSITION"], f"{pwhere}.attributes.POSITION")
+        if vertices.shape[1] != 3:
+            raise gltf.error(f"{pwhere}.attributes.POSITION", "expected VEC3")
+        faces = _primitive_faces(gltf, prim, vertices.shape[0], pwhere)
+        if faces is None or faces.shape[0] == 0:
+            continue
+        keep = validate_triangles(vertices, faces, f"{gltf.label}: {pwhere}")
+        faces = faces[keep]
+        if faces.shape[0] == 0:
+            continue
+        file_normals = None
+        if "NORMAL" in attributes:
+            file_normals = gltf.accessor(attributes["NORMAL"], f"{pwhere}.attributes.NORMAL")
+            if file_normals.shape != vertices.shape:
+                raise gltf.error(f"{pwhere}.attributes.NORMAL", "expected one VEC3 per position")
+        if normals == "flat":
+            n = np.zeros_like(vertices)
+        elif normals == "smooth":
+            vertices, faces, n = _smooth_normals(vertices, faces)
+        elif file_normals is not None:
+            n = file_normals
+        else:
+            vertices, faces, n = _flat_normals(vertices, faces)
+        length = np.linalg.norm(n, axis=1, keepdims=True)
+        n = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+        all_v.append(vertices)
+        all_f.append(faces + offset)
+        all_n.append(n)
+        parts.append((gltf.material(prim.get("material"), f"{pwhere}.material"), faces.shape[0]))
+        offset += vertices.shape[0]
+    if not all_f:
+        return None
+    face_material, materials = per_face_materials(parts)
+    faces = np.vstack(all_f).astype(np.int32)
+    return TriangleSet(
+        vertices=np.vstack(all_v),
+        faces=faces,
+        normals=np.vstack(all_n),
+        part=np.full(faces.shape[0], FLAT, dtype=np.int8),
+        flat=normals == "flat",
+        face_material=face_material,
+        materials=materials,
+    )
+
+
+def _invertible(m: np.ndarray) -> bool:
+    with np.errstate(all="ignore"):
+        return bool(np.linalg.cond(m[:3, :3]) < 1e12)
+
+
+def load_gltf_mesh(path: str | Path, *, normals: str = "auto", where: str = "mesh") -> TriangleSet:
+    """Every mesh instance of a glTF file's default scene, in the file's world space, as one triangle set.
+
+    What ``shape = "mesh"`` uses: geometry and materials; cameras and lights are
+    not read. Instances whose transform is singular (scaled to zero) are left out.
+
+    Examples
+    --------
+    >>> tris = load_gltf_mesh("../shared/data/gltf/Box.gltf")  # doctest: +SKIP
+    >>> tris.triangle_count, tris.materials[0].diffuse  # doctest: +SKIP
+    (12, array([0.8, 0. , 0. ]))
+    """
+    gltf = read_gltf(path, label=f"{where}: {path}")
+    cache: dict[int, TriangleSet | None] = {}
+    all_v, all_f, all_n, all_m = [], [], [], []
+    shared: list[Material] = []  # every instance's materials, on one list
+    offset = 0
+    for inst in scene_nodes(gltf):
+        if "mesh" not in inst.node or not _invertible(inst.world):
+            continue
+        index = inst.node["mesh"]
+        if index not in cache:
+            cache[index] = mesh_triangles(gltf, index, normals=normals, where=f"nodes[{inst.index}].mesh")
+        tris = cache[index]
+        if tris is None:
+            continue
+        all_v.append(transform_points(inst.world, tris.vertices))
+        all_n.append(transform_normals(inst.world, tris.normals))
+        all_f.append(tris.faces + offset)
+        remap = []
+        for material in tris.materials:
+            if not any(material is m for m in shared):
+                shared.append(material)
+            remap.append(next(i for i, m in enumerate(shared) if m is material))
+        all_m.append(np.asarray(remap, np.int32)[tris.face_material])
+        offset += tris.vertices.shape[0]
+    if not all_f:
+        raise SceneError(f"{where}: glTF file {path} has no triangles in its default scene")
+    faces = np.vstack(all_f).astype(np.int32)
+    return TriangleSet(
+        vertices=np.vstack(all_v),
+        faces=faces,
+        normals=np.vstack(all_n),
+        part=np.full(faces.shape[0], FLAT, dtype=np.int8),
+        flat=normals == "flat",
+        face_material=np.concatenate(all_m),
+        materials=shared,
+    )
+
+
+# -- whole scenes ------------------------------------------------------------------
+
+
+def _axes(world: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A node's world origin, and its local -Z and +Y as unit world directions."""
+    linear = world[:3, :3]
+    forward = linear @ np.array([0.0, 0.0, -1.0])
+    up = linear @ np.array([0.0, 1.0, 0.0])
+    return world[:3, 3].copy(), forward / np.linalg.norm(forward), up / np.linalg.norm(up)
+
+
+def image_size(aspect: float | None, width: int | None, height: int | None) -> tuple[int, int]:
+    """The image size: as given, else the missing side from ``aspect`` (width / height).
+
+    Examples
+    --------
+    >>> image_size(None, None, None), image_size(1.0, None, None), image_size(2.0, 300, None)
+    ((640, 480), (480, 480), (300, 150))
+    """
+    aspect = aspect or DEFAULT_ASPECT
+    if width and height:
+        return int(width), int(height)
+    if width:
+        return int(width), max(1, round(width / aspect))
+    height = int(height or DEFAULT_HEIGHT)
+    return max(1, round(height * aspect)), height
+
+
+def _camera(gltf: GltfFile, inst: NodeInstance, index: int) -> tuple[Camera, float | None]:
+    """Our camera for glTF camera ``index`` on node ``inst``, and its aspect ratio (or None)."""
+    cam = gltf.item("cameras", index, f"nodes[{inst.index}].camera")
+    where = f"cameras[{index}]"
+    eye, forward, up = _axes(inst.world)
+    kind = cam.get("type")
+    if kind == "perspective":
+        p = cam.get("perspective")
+        if not isinstance(p, dict):
+            raise gltf.error(f"{where}.perspective", "missing (a perspective camera needs it)")
+        yfov = gltf.number(p, "yfov", None, f"{where}.perspective", lo=0.0, hi=math.pi)
+        if not 0.0 < yfov < math.pi:
+            raise gltf.error(f"{where}.perspective.yfov", f"expected radians in (0, pi), got {yfov!r}")
+        aspect = None
+        if "aspectRatio" in p:
+            aspect = gltf.number(p, "aspectRatio", None, f"{where}.perspective", lo=0.0)
+            if aspect <= 0:
+                raise gltf.error(f"{where}.perspective.aspectRatio", f"expected a positive number, got {aspect!r}")
+        camera = Camera(type="perspective", eye=eye, look_at=eye + forward, up=up, fov_deg=math.degrees(yfov))
+        return camera, aspect
+    if kind == "orthographic":
+        o = cam.get("orthographic")
+        if not isinstance(o, dict):
+            raise gltf.error(f"{where}.orthographic", "missing (an orthographic camera needs it)")
+        owhere = f"{where}.orthographic"
+        xmag, ymag = gltf.number(o, "xmag", None, owhere), gltf.number(o, "ymag", None, owhere)
+        if xmag == 0 or ymag == 0:
+            raise gltf.error(owhere, f"xmag and ymag must not be zero, got {xmag!r}, {ymag!r}")
+        znear = gltf.number(o, "znear", 1.0, owhere, lo=0.0)
+        camera = Camera(
+            type="orthographic",
+            eye=eye,
+            look_at=eye + forward,
+            up=up,
+            fov_deg=None,
+            window=(-xmag, xmag, -ymag, ymag),
+            near=znear if znear > 0 else 1.0,
+        )
+        return camera, abs(xmag / ymag)
+    raise gltf.error(f"{where}.type", f"expected 'perspective' or 'orthographic', got {kind!r}")
+
+
+def camera_nodes(gltf: GltfFile, nodes: list[NodeInstance]) -> list[tuple[NodeInstance, int]]:
+    """``(node, camera index)`` for every node of the default scene that carries a camera."""
+    return [(inst, inst.node["camera"]) for inst in nodes if "camera" in inst.node]
+
+
+def _pick_camera(gltf: GltfFile, nodes: list[NodeInstance], camera: int | str | None):
+    found = camera_nodes(gltf, nodes)
+    if camera is None:
+        return found[0] if found else None
+    for inst, index in found:
+        cam = gltf.item("cameras", index, f"nodes[{inst.index}].camera")
+        if camera in (index, str(index), cam.get("name"), inst.node.get("name")):
+            return inst, index
+    names = [f"{i} ({gltf.item('cameras', i, 'cameras').get('name') or inst.name})" for inst, i in found]
+    raise gltf.error("cameras", f"no camera {camera!r} in the default scene (it has: {', '.join(names) or 'none'})")
+
+
+def default_camera(bounds: tuple[np.ndarray, np.ndarray] | None, aspect: float) -> Camera:
+    """A perspective camera that frames the bounds, seen from the front and above."""
+    if bounds is None:
+        return Camera(fov_deg=DEFAULT_FOV_DEG)
+    lo, hi = bounds
+    center = (lo + hi) / 2
+    radius = max(float(np.linalg.norm(hi - lo) / 2), 1e-9)
+    half_v = math.radians(DEFAULT_FOV_DEG) / 2
+    half = min(half_v, math.atan(math.tan(half_v) * aspect))
+    direction = np.asarray(DEFAULT_VIEW_DIRECTION) / np.linalg.norm(DEFAULT_VIEW_DIRECTION)
+    eye = center + direction * (radius / math.sin(half))
+    return Camera(eye=eye, look_at=center, up=(0.0, 1.0, 0.0), fov_deg=DEFAULT_FOV_DEG)
+
+
+def punctual_lights(gltf: GltfFile, nodes: list[NodeInstance]) -> list[Light]:
+    """``KHR_lights_punctual`` lights placed by the nodes of the default scene."""
+    ext = gltf.doc.get("extensions", {})
+    table = ext.get("KHR_lights_punctual", {}) if isinstance(ext, dict) else {}
+    defs = table.get("lights", []) if isinstance(table, dict) else []
+    lights = []
+    for inst in nodes:
+        node_ext = inst.node.get("extensions", {})
+        ref = node_ext.get("KHR_lights_punctual") if isinstance(node_ext, dict) else None
+        if not isinstance(ref, dict) or "light" not in ref:
+            continue
+        where = f"nodes[{inst.index}].extensions.KHR_lights_punctual.light"
+        index = ref["light"]
+        if not (isinstance(index, int) and 0 <= index < len(defs) and isinstance(defs[index], dict)):
+            raise gltf.error(where, f"light {index!r} does not exist (the file defines {len(defs)})")
+        lights.append(punctual_light(gltf, defs[index], index, inst))
+    return lights
+
+
+def punctual_light(gltf: GltfFile, d: dict, index: int, inst: NodeInstance) -> Light:
+    """Our :class:`Light` for one ``KHR_lights_punctual`` light on a node (module docstring)."""
+    where = f"extensions.KHR_lights_punctual.lights[{index}]"
+    color = np.clip(gltf.vector(d, "color", [1.0, 1.0, 1.0], 3, where), 0.0, None)
+    intensity = gltf.number(d, "intensity", 1.0, where, lo=0.0)
+    rgb = color * intensity * LIGHT_SCALE
+    name = d.get("name") if isinstance(d.get("name"), str) and d.get("name") else inst.name
+    position, forward, _ = _axes(inst.world)
+    kind = d.get("type")
+    if kind == "directional":
+        return Light("directional", direction=forward, diffuse=rgb, specular=rgb, name=name)
+    if kind == "point":
+        return Light("point", position=position, diffuse=rgb, specular=rgb, attenuation=(0.0, 0.0, 1.0), name=name)
+    if kind == "spot":
+        spot = d.get("spot", {})
+        if not isinstance(spot, dict):
+            raise gltf.error(f"{where}.spot", "expected an object")
+        outer = gltf.number(spot, "outerConeAngle", math.pi / 4, f"{where}.spot", lo=0.0, hi=math.pi / 2)
+        inner = gltf.number(spot, "innerConeAngle", 0.0, f"{where}.spot", lo=0.0, hi=math.pi / 2)
+        if outer <= 0:
+            raise gltf.error(f"{where}.spot.outerConeAngle", "must be greater than 0")
+        cutoff = math.degrees(outer)
+        return Light(
+            "spot",
+            position=position,
+            direction=forward,
+            diffuse=rgb,
+            specular=rgb,
+            attenuation=(0.0, 0.0, 1.0),
+            cutoff_deg=cutoff,
+            penumbra_deg=min(max(cutoff - math.degrees(inner), 0.0), cutoff),
+            name=name,
+        )
+    raise gltf.error(f"{where}.type", f"expected 'point', 'spot' or 'directional', got {kind!r}")
+
+
+def load_gltf_scene(
+    path: str | Path,
+    *,
+    width: int | None = None,
+    height: int | None = None,
+    camera: int | str | None = None,
+) -> Scene:
+    """A whole scene from a glTF file: its meshes, camera and lights.
+
+    Parameters
+    ----------
+    path : str or Path
+        ``.gltf`` or ``.glb``.
+    width, height : int, optional
+        Image size; a missing side follows the camera's aspect ratio (default
+        height :data:`DEFAULT_HEIGHT`).
+    camera : int or str, optional
+        Which camera: an index into the file's ``cameras``, or a camera's or
+        node's name. Default: the first camera node of the default scene; a file
+        without one gets :func:`default_camera`.
+
+    Returns
+    -------
+    Scene
+        One object per node with a mesh (world transform of the node, the
+        mesh's own per-primitive materials); no named materials. A file without
+        lights gets a directional headlight along the view.
+
+    Examples
+    --------
+    >>> scene = load_gltf_scene("../shared/data/gltf/cameras/Cameras.gltf", camera=1)  # doctest: +SKIP
+    >>> scene.camera.type, scene.camera.window, (scene.image.width, scene.image.height)  # doctest: +SKIP
+    ('orthographic', (-1.0, 1.0, -1.0, 1.0), (480, 480))
+    """
+    path = Path(path)
+    gltf = read_gltf(path)
+    nodes = scene_nodes(gltf)
+    cache: dict[int, TriangleSet | None] = {}
+    objects = []
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    for inst in nodes:
+        if "mesh" not in inst.node or not _invertible(inst.world):
+            continue
+        index = inst.node["mesh"]
+        if index not in cache:
+            cache[index] = mesh_triangles(gltf, index, where=f"nodes[{inst.index}].mesh")
+        tris = cache[index]
+        if tris is None:
+            continue
+        world_v = transform_points(inst.world, tris.vertices)
+        lo, hi = np.minimum(lo, world_v.min(axis=0)), np.maximum(hi, world_v.max(axis=0))
+        objects.append(
+            SceneObject(Mesh(path=path, triangles=tris), material=None, transform=inst.world, name=inst.name)
+        )
+    picked = _pick_camera(gltf, nodes, camera)
+    if picked is None:
+        w, h = image_size(None, width, height)
+        cam = default_camera((lo, hi) if objects else None, w / h)
+    else:
+        cam, aspect = _camera(gltf, *picked)
+        w, h = image_size(aspect, width, height)
+    try:
+        cam.basis()
+    except SceneError as exc:
+        raise gltf.error("cameras", str(exc)) from None
+    lights = punctual_lights(gltf, nodes)
+    if not lights:
+        _, _, view = cam.basis()
+        white = np.full(3, HEADLIGHT_INTENSITY)
+        lights = [
+            Light(
+                "directional",
+                direction=-view,
+                ambient=np.full(3, HEADLIGHT_AMBIENT),
+                diffuse=white,
+                specular=white,
+                name="headlight",
+            )
+        ]
+    return Scene(image=ImageSettings(width=w, height=h), camera=cam, lights=lights, objects=objects, path=path)

@@ -1,0 +1,306 @@
+"""Wavefront OBJ and MTL: what trimesh gets wrong, done here; materials mapped onto the lecture's model.
+
+trimesh parses MTL files too, but its ``SimpleMaterial`` rounds every colour to
+uint8, and a colour line with a trailing ``# comment`` fails to parse and becomes
+0.4 grey without a word. So the OBJ's ``mtllib`` files are parsed here, line by
+line, and trimesh is used only for the geometry and for which faces use which
+``usemtl`` name (see :func:`raycaster.meshes.load_mesh`). trimesh (5.2) also
+misreads tab-separated and relative-index OBJ statements; :func:`normalize_obj`
+rewrites the text into the form it reads correctly first.
+
+The mapping onto :class:`raycaster.materials.Material` (``docs/formats.md``)::
+
+    rho_a = Ka   (missing: Kd)          rho_d = Kd   (missing: the default grey 0.7)
+    rho_s = Ks   (missing: 0)           alpha = Ns   (missing: 1; below 1: 1)
+
+    illum 0  "colour on, ambient off": the flat colour Kd -> rho_a = Kd, rho_d = rho_s = 0
+    illum 1  ambient + Lambert        -> rho_s = 0
+    illum 2  ambient + Lambert + highlight (the default when illum is absent);
+             illum 3..10 (mirror, glass, ...) keep their local part, as 2
+
+Every coefficient is clamped to [0, 1], the range the lecture gives them.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import SceneError
+from .materials import Material
+
+#: The diffuse reflectance of a material whose MTL entry has no ``Kd``; the same
+#: grey as :data:`raycaster.scene.DEFAULT_MATERIAL`.
+DEFAULT_KD = (0.7, 0.7, 0.7)
+#: ``alpha`` for an entry without ``Ns``, and the smallest ``Ns`` kept as given
+#: (``Ns 0``, which Blender writes for a fully rough material, would make
+#: ``phong^0 = 1`` over the whole lit side).
+DEFAULT_NS = 1.0
+MIN_NS = 1.0
+#: ``illum`` when an entry has none: the full local model.
+DEFAULT_ILLUM = 2
+
+# CIE XYZ (D65) to linear Rec.709 RGB, for colours written as ``Ka xyz X Y Z``.
+_XYZ_TO_RGB = np.array(
+    [
+        [3.2404542, -1.5371385, -0.4985314],
+        [-0.9692660, 1.8760108, 0.0415560],
+        [0.0556434, -0.2040259, 1.0572252],
+    ]
+)
+
+_COLOR_KEYS = ("ka", "kd", "ks")
+
+
+@dataclass
+class MtlEntry:
+    """One ``newmtl`` block, with the values it states (absent ones are absent).
+
+    Attributes
+    ----------
+    name : str
+    colors : dict of str to (3,) float64
+        ``"ka"``, ``"kd"``, ``"ks"`` as written (before clamping).
+    ns : float or None
+    illum : int or None
+    ignored : list of str
+        Statements the model has no place for (``map_Kd``, ``Ke``, ``d``, ...).
+    where : str
+        ``file:line`` of the ``newmtl`` statement, for messages.
+    """
+
+    name: str
+    colors: dict[str, np.ndarray] = field(default_factory=dict)
+    ns: float | None = None
+    illum: int | None = None
+    ignored: list[str] = field(default_factory=list)
+    where: str = ""
+
+    def material(self) -> Material:
+        """The :class:`Material` this entry maps onto (see the module docstring)."""
+        kd = self.colors.get("kd", np.array(DEFAULT_KD))
+        ka = self.colors.get("ka", kd)
+        ks = self.colors.get("ks", np.zeros(3))
+        ns = DEFAULT_NS if self.ns is None else max(self.ns, MIN_NS)
+        illum = DEFAULT_ILLUM if self.illum is None else self.illum
+        if illum == 0:
+            ka, kd, ks = kd, np.zeros(3), np.zeros(3)
+        elif illum == 1:
+            ks = np.zeros(3)
+        return Material(
+            ambient=np.clip(ka, 0.0, 1.0),
+            diffuse=np.clip(kd, 0.0, 1.0),
+            specular=np.clip(ks, 0.0, 1.0),
+            shininess=ns,
+            name=self.name,
+        )
+
+
+def normalize_name(name: str) -> str:
+    """A material name as ``newmtl``/``usemtl`` mean it: comment dropped, spaces collapsed."""
+    return " ".join(name.split("#", 1)[0].split())
+
+
+def _numbers(words: list[str], where: str, key: str) -> list[float]:
+    values = []
+    for w in words:
+        try:
+            x = float(w)
+        except ValueError:
+            raise SceneError(f"{where}: {key}: expected numbers, got {' '.join(words)!r}") from None
+        if not math.isfinite(x):
+            raise SceneError(f"{where}: {key}: expected finite numbers, got {' '.join(words)!r}")
+        values.append(x)
+    return values
+
+
+def _color(words: list[str], where: str, key: str) -> np.ndarray:
+    """``r [g b]``, or ``xyz X [Y Z]``; ``spectral`` curves are not supported."""
+    if words and words[0].lower() == "spectral":
+        raise SceneError(f"{where}: {key} spectral: spectral curves (.rfl files) are not supported; give r g b")
+    xyz = bool(words) and words[0].lower() == "xyz"
+    values = _numbers(words[1:] if xyz else words, where, key)
+    if len(values) == 1:  # the MTL spec: one value stands for all three
+        values *= 3
+    if len(values) != 3:
+        raise SceneError(f"{where}: {key}: expected 1 or 3 numbers, got {' '.join(words)!r}")
+    rgb = np.array(values, dtype=np.float64)
+    return _XYZ_TO_RGB @ rgb if xyz else rgb
+
+
+def parse_mtl(text: str, label: str = "mtl") -> dict[str, MtlEntry]:
+    """Parse the text of an MTL file.
+
+    Parameters
+    ----------
+    text : str
+    label : str
+        The file, for messages (``label:line: key: what is wrong``).
+
+    Returns
+    -------
+    dict of str to MtlEntry
+        Keyed by :func:`normalize_name` of each ``newmtl``; a later entry of the
+        same name replaces an earlier one, as in other OBJ readers.
+
+    Raises
+    ------
+    SceneError
+        For a malformed ``Ka``/``Kd``/``Ks``/``Ns``/``illum`` line, naming the line.
+
+    Examples
+    --------
+    >>> m = parse_mtl("newmtl red\\nKd 0.63 0.065 0.05 # Red\\nNs 10\\n")["red"].material()
+    >>> m.diffuse.tolist(), m.ambient.tolist(), m.specular.tolist(), m.shininess
+    ([0.63, 0.065, 0.05], [0.63, 0.065, 0.05], [0.0, 0.0, 0.0], 10.0)
+    """
+    entries: dict[str, MtlEntry] = {}
+    current: MtlEntry | None = None
+    for number, raw in enumerate(text.splitlines(), start=1):
+        where = f"{label}:{number}"
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        key, *words = line.split()
+        low = key.lower()
+        if low == "newmtl":
+            name = normalize_name(raw.strip()[len(key) :])
+            current = MtlEntry(name=name, where=where)
+            entries[name] = current
+            continue
+        if current is None:
+            continue  # statements before the first newmtl belong to no material
+        if low in _COLOR_KEYS:
+            current.colors[low] = _color(words, where, key)
+        elif low == "ns":
+            values = _numbers(words, where, key)
+            if len(values) != 1:
+                raise SceneError(f"{where}: {key}: expected one number, got {' '.join(words)!r}")
+            current.ns = values[0]
+        elif low == "illum":
+            if len(words) != 1 or not re.fullmatch(r"\d+", words[0]):
+                raise SceneError(f"{where}: {key}: expected a whole number 0..10, got {' '.join(words)!r}")
+            current.illum = int(words[0])
+        elif key not in current.ignored:
+            current.ignored.append(key)
+    return entries
+
+
+def normalize_obj(obj_text: str) -> str:
+    r"""The OBJ text in the plain form trimesh parses correctly.
+
+    trimesh (5.2) reads ``v``, ``f`` and ``usemtl`` only when a single space
+    follows the keyword at the very start of a line: ``v<TAB>1 0 0`` and indented
+    statements are skipped, after which face indices point at the wrong vertices.
+    It also resolves *relative* (negative) face indices against the end of the
+    whole file instead of the vertices read so far. So every line is rewritten
+    with comments dropped and whitespace collapsed to single spaces, backslash
+    continuations joined, and each index ``-k`` of an ``f`` or ``l`` statement
+    made absolute (``count + 1 - k`` for its kind, ``v``, ``vt`` or ``vn``).
+
+    Examples
+    --------
+    >>> normalize_obj("v 0 0 0\nv\t1 0 0\n  v 0 1 0\nf -3 -2 -1 # tri\nv 0 0 1\nvn 0 0 1\nf 1//-1 -3//-1 -1//1")
+    'v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\nv 0 0 1\nvn 0 0 1\nf 1//1 2//1 4//1'
+    """
+    text = obj_text.replace("\\\r\n", "").replace("\\\n", "")
+    counts = [0, 0, 0]  # v, vt, vn read so far
+    kinds = {"v": 0, "vt": 1, "vn": 2}
+    out = []
+    for line in text.split("\n"):
+        words = line.split("#", 1)[0].split()
+        if not words:
+            continue
+        head = words[0]
+        if head in kinds:
+            counts[kinds[head]] += 1
+        elif head in ("f", "l") and "-" in line:
+            for i in range(1, len(words)):
+                parts = words[i].split("/")
+                for k, part in enumerate(parts):
+                    if part.startswith("-") and part[1:].isdigit():
+                        parts[k] = str(counts[k] + 1 - int(part[1:]))
+                words[i] = "/".join(parts)
+        out.append(" ".join(words))
+    return "\n".join(out)
+
+
+def mtllib_names(obj_text: str) -> list[str]:
+    """The MTL files an OBJ names, in order (``mtllib a.mtl b.mtl`` names two).
+
+    A name with spaces is kept whole when the whole remainder of the line is one
+    existing file; :func:`read_obj_materials` checks that.
+    """
+    names = []
+    for raw in obj_text.splitlines():
+        line = raw.split("#", 1)[0].strip()
+        if line.startswith("mtllib") and line[6:7].isspace():
+            names.append(line[6:].strip())
+    return names
+
+
+def usemtl_names(obj_text: str) -> list[str]:
+    """Every distinct ``usemtl`` name as trimesh reads it (the raw remainder of the line)."""
+    seen: dict[str, None] = {}
+    for raw in obj_text.splitlines():
+        if raw.startswith("usemtl") and raw[6:7].isspace():
+            seen.setdefault(raw[6:].strip(), None)
+    return list(seen)
+
+
+@dataclass
+class ObjMaterials:
+    """The materials an OBJ file can use, read from its MTL files.
+
+    Attributes
+    ----------
+    entries : dict of str to MtlEntry
+        Every ``newmtl`` of every ``mtllib`` file, by normalised name.
+    usemtl : list of str
+        The ``usemtl`` names in the OBJ, raw.
+    missing_files : list of Path
+        ``mtllib`` files that do not exist.
+    """
+
+    entries: dict[str, MtlEntry]
+    usemtl: list[str]
+    missing_files: list[Path]
+
+    def lookup(self, usemtl_name: str | None) -> MtlEntry | None:
+        """The entry a ``usemtl`` name refers to, or None (no name, or not in any MTL)."""
+        if usemtl_name is None:
+            return None
+        return self.entries.get(normalize_name(usemtl_name))
+
+    def synthetic_mtl(self) -> bytes:
+        """An MTL naming every ``usemtl`` name (and nothing else) for trimesh.
+
+        Given to trimesh instead of the real files, so that every face group keeps
+        its ``usemtl`` name on ``visual.material.name`` (trimesh drops the name of a
+        material it cannot find) and trimesh neither rounds colours nor opens
+        texture images it would not use.
+        """
+        return "".join(f"newmtl {name}\n" for name in self.usemtl).encode()
+
+
+def read_obj_materials(obj_path: Path, obj_text: str, where: str) -> ObjMaterials:
+    """Parse every MTL file an OBJ names, relative to the OBJ's directory."""
+    entries: dict[str, MtlEntry] = {}
+    missing: list[Path] = []
+    for spec in mtllib_names(obj_text):
+        whole = obj_path.parent / spec
+        files = [whole] if whole.is_file() else [obj_path.parent / part for part in spec.split()]
+        for file in files:
+            if not file.is_file():
+                missing.append(file)
+                continue
+            try:
+                text = file.read_bytes().decode("utf-8", errors="replace")
+            except OSError as exc:
+                raise SceneError(f"{where}: cannot read material file {file}: {exc.strerror or exc}") from None
+            entries.update(parse_mtl(text, str(file)))
+    return ObjMaterials(entries=entries, usemtl=usemtl_names(obj_text), missing_files=missing)
