@@ -7,6 +7,7 @@ a message naming the file.
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
@@ -46,14 +47,44 @@ def _smooth_normals(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray
     )
 
 
-def _geometry_parts(path: Path, where: str):
-    """Yield ``(vertices, faces, normals_or_None, visual)`` per geometry, in world space of the file."""
+def _obj_resolver(path: Path, where: str):
+    """The OBJ's own MTL materials, a trimesh resolver that hands trimesh only their names, and the OBJ text.
+
+    trimesh rounds MTL colours to uint8 and turns a colour line with a trailing
+    comment into 0.4 grey, so :mod:`raycaster.wavefront` reads the values and trimesh
+    only says which faces use which ``usemtl`` name.
+    """
     import trimesh
 
+    from .wavefront import normalize_obj, read_obj_materials
+
     try:
-        loaded = trimesh.load(str(path), force="scene", process=False)
+        text = normalize_obj(path.read_bytes().decode("utf-8", errors="replace"))
+    except OSError as exc:
+        raise SceneError(f"{where}: cannot read mesh file {path}: {exc.strerror or exc}") from None
+    materials = read_obj_materials(path, text, where)
+
+    class _NamesOnly(trimesh.resolvers.FilePathResolver):
+        def get(self, name):
+            return materials.synthetic_mtl()
+
+    return materials, _NamesOnly(str(path)), text
+
+
+def _geometry_parts(path: Path, where: str):
+    """Yield ``(vertices, faces, normals_or_None, material_or_None)`` per geometry, in world space of the file."""
+    import trimesh
+
+    obj_materials, resolver, source, file_type = None, None, str(path), None
+    if path.suffix.lower() == ".obj":
+        # trimesh reads the text rewritten into the form it parses correctly.
+        obj_materials, resolver, text = _obj_resolver(path, where)
+        source, file_type = io.BytesIO(text.encode()), "obj"
+    try:
+        loaded = trimesh.load(source, file_type=file_type, force="scene", process=False, resolver=resolver)
     except Exception as exc:  # trimesh raises many types for a broken file
         raise SceneError(f"{where}: cannot read mesh file {path}: {exc}".rstrip(": ")) from None
+    cache: dict = {}  # one Material per MTL entry, however many groups use it
     for node in loaded.graph.nodes_geometry:
         matrix, geom_name = loaded.graph[node]
         geom = loaded.geometry[geom_name]
@@ -69,7 +100,13 @@ def _geometry_parts(path: Path, where: str):
             vertices = transform_points(matrix, vertices)
             if normals is not None:
                 normals = transform_normals(matrix, normals)
-        yield vertices, faces, normals, getattr(geom, "visual", None)
+        material = None
+        if obj_materials is not None:
+            name = getattr(getattr(geom.visual, "material", None), "name", None)
+            entry = obj_materials.lookup(name)
+            if entry is not None:
+                material = cache.setdefault(entry.name, entry.material())
+        yield vertices, faces, normals, material
 
 
 def validate_triangles(vertices: np.ndarray, faces: np.ndarray, where: str) -> np.ndarray:
@@ -136,9 +173,13 @@ def load_mesh(path: Path, *, normals: str = "auto", where: str = "mesh") -> Tria
         raise SceneError(f"{where}: mesh file {path} does not exist")
     if path.suffix.lower() not in MESH_SUFFIXES:
         raise SceneError(f"{where}: {path.suffix or 'no suffix'} is not a mesh format ({', '.join(MESH_SUFFIXES)})")
-    all_v, all_f, all_n = [], [], []
+    if path.suffix.lower() in (".gltf", ".glb"):
+        from .gltf import load_gltf_mesh
+
+        return load_gltf_mesh(path, normals=normals, where=where)
+    all_v, all_f, all_n, all_m = [], [], [], []
     offset = 0
-    for vertices, faces, file_normals, _visual in _geometry_parts(path, where):
+    for vertices, faces, file_normals, material in _geometry_parts(path, where):
         keep = validate_triangles(vertices, faces, label)
         faces = faces[keep]
         if normals == "flat":
@@ -154,14 +195,40 @@ def load_mesh(path: Path, *, normals: str = "auto", where: str = "mesh") -> Tria
         all_v.append(vertices)
         all_f.append(faces + offset)
         all_n.append(n)
+        all_m.append((material, faces.shape[0]))
         offset += vertices.shape[0]
     if not all_f or sum(f.shape[0] for f in all_f) == 0:
         raise SceneError(f"{where}: mesh file {path} has no triangles")
     faces = np.vstack(all_f).astype(np.int32)
+    face_material, materials = per_face_materials(all_m)
     return TriangleSet(
         vertices=np.vstack(all_v),
         faces=faces,
         normals=np.vstack(all_n),
         part=np.full(faces.shape[0], FLAT, dtype=np.int8),
         flat=normals == "flat",
+        face_material=face_material,
+        materials=materials,
     )
+
+
+def per_face_materials(parts: list) -> tuple[np.ndarray | None, list]:
+    """``TriangleSet.face_material`` and ``.materials`` from ``(material_or_None, face_count)`` per part.
+
+    A part without a material of its own gets the default grey; a mesh in which
+    no part has one gets ``(None, [])``, so the object's default applies.
+    """
+    if all(material is None for material, _ in parts):
+        return None, []
+    from .scene import DEFAULT_MATERIAL
+
+    materials: list = []
+    index: dict[int, int] = {}
+    ids = []
+    for material, count in parts:
+        material = DEFAULT_MATERIAL if material is None else material
+        if id(material) not in index:
+            index[id(material)] = len(materials)
+            materials.append(material)
+        ids.append(np.full(count, index[id(material)], dtype=np.int32))
+    return np.concatenate(ids), materials
