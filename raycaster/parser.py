@@ -32,7 +32,7 @@ from .materials import Material
 from .meshes import load_mesh
 from .scene import ImageSettings, Scene, SceneObject
 from .shapes import Box, Cone, Cylinder, Mesh, Plane, Sphere
-from .transform import rotate, scale, translate
+from .transform import max_scale, rotate, scale, translate
 
 CAMERA_TYPES = ("perspective", "orthographic")
 SHAPE_TYPES = ("sphere", "box", "cylinder", "cone", "plane", "mesh")
@@ -138,6 +138,11 @@ SCHEMA: dict[str, dict[str, str]] = {
 #: Scene files are small (geometry belongs in mesh files); the cap stops a path
 #: such as /dev/zero from filling memory before anything can be reported.
 MAX_SCENE_BYTES = 64 * 1024 * 1024
+#: The largest magnitude of any number in a scene, and the farthest any object
+#: may reach from the origin. Embree traces in float32 (largest 3.4e38), and
+#: squared distances must not overflow in shading; 1e12 leaves room for both
+#: and is far beyond any scene anyone models.
+MAX_MAGNITUDE = 1e12
 
 _REQUIRED = object()  # the default of a key that must be given
 _ABSENT = object()  # what _Table._raw returns for an absent key that has a default
@@ -147,12 +152,14 @@ _BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
 
 
 def load_scene(path: str | os.PathLike) -> Scene:
-    """Read a TOML scene file.
+    """Read a TOML scene file, or a glTF 2.0 file (``.gltf``, ``.glb``).
 
     Parameters
     ----------
     path : str or path-like
         The scene file. Relative mesh paths in it are relative to its directory.
+        A path ending in ``.gltf`` or ``.glb`` is read by
+        :func:`raycaster.gltf.load_gltf_scene` (its meshes, camera and lights).
 
     Returns
     -------
@@ -172,6 +179,10 @@ def load_scene(path: str | os.PathLike) -> Scene:
     >>> load_scene(file).objects[0].shape.radius
     2.0
     """
+    if Path(path).suffix.lower() in (".gltf", ".glb"):
+        from .gltf import load_gltf_scene
+
+        return load_gltf_scene(path)
     label = str(path)
     try:
         with open(path, "rb") as f:
@@ -331,7 +342,22 @@ def _read_object(t: _Table, materials: dict[str, Material]) -> SceneObject:
     # The cheap checks first: a bad transform should not wait for a large mesh to load.
     transform = _read_transform(t.table("transform", "transform"))
     shape = _read_mesh(t, normals) if t.variant == "mesh" else _PRIMITIVES[t.variant](t)
+    _check_reach(t, shape, transform)
     return SceneObject(shape, material=material, transform=transform, normals=normals, name=name)
+
+
+def _check_reach(t: _Table, shape, transform: np.ndarray) -> None:
+    """Every number is within MAX_MAGNITUDE, but a transform can multiply them (or a mesh file hold more)."""
+    with np.errstate(all="ignore"):
+        center, radius = shape.bounding_sphere()
+        world_center = transform[:3, :3] @ center + transform[:3, 3]
+        reach = float(np.linalg.norm(world_center)) + float(radius) * max_scale(transform)
+    if not reach <= MAX_MAGNITUDE:
+        raise t.src.error(
+            t.where,
+            f"reaches {reach:.3g} from the origin; a scene must lie within {_num(MAX_MAGNITUDE)} of it "
+            "(Embree traces in float32)",
+        )
 
 
 def _read_sphere(t: _Table) -> Sphere:
@@ -547,6 +573,8 @@ class _Table:
         x = _finite(value)
         if x is None:
             raise self.error(key, f"expected a finite number, got {_show(value)}")
+        if abs(x) > MAX_MAGNITUDE:
+            raise self.error(key, f"expected a number of magnitude at most {_num(MAX_MAGNITUDE)}, got {_show(value)}")
         if x not in rng:
             raise self.error(key, f"expected a number {rng}{hint}, got {_show(value)}")
         return x
@@ -679,13 +707,19 @@ def _numbers(src: _Source, where: str, value, n: int, rng: _Range, *, scalar: bo
     xs = [_finite(v) for v in items]
     if None in xs:
         raise src.error(where, f"expected {expected('finite ')}, got {_show(value)}")
+    if any(abs(x) > MAX_MAGNITUDE for x in xs):
+        raise src.error(
+            where, f"expected {expected('')}, each of magnitude at most {_num(MAX_MAGNITUDE)}, got {_show(value)}"
+        )
     if not all(x in rng for x in xs):
         raise src.error(where, f"expected {expected('')}, each {rng}, got {_show(value)}")
     return np.array(xs, dtype=np.float64)
 
 
 def _num(x: float) -> str:
-    """A range bound as written: 90, not 90.0."""
+    """A range bound as written: 90, not 90.0; 1e12, not 1000000000000."""
+    if abs(x) >= 1e6:
+        return f"{x:.0e}".replace("e+", "e")
     return str(int(x)) if float(x).is_integer() else repr(float(x))
 
 
