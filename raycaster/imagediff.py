@@ -180,3 +180,58 @@ def read_image(path: str | os.PathLike, channels: tuple[str, ...] = ("R", "G", "
         raise SceneError(f"{path}: has no channel {missing[0]!r} (channels: {', '.join(names)})")
     data = np.asarray(data, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
     return data[..., [names.index(c) for c in channels]]
+
+
+def compare_files(
+    path_a: str | os.PathLike,
+    path_b: str | os.PathLike,
+    *,
+    channels: tuple[str, ...] = ("R", "G", "B"),
+    fail: float = DEFAULT_FAIL,
+    fail_percent: float = DEFAULT_FAIL_PERCENT,
+    hard_fail: float = DEFAULT_HARD_FAIL,
+) -> tuple[DiffResult, np.ndarray]:
+    """Compare the named channels of two image files, as ``raycaster diff`` does.
+
+    Returns
+    -------
+    result : DiffResult
+    difference : (H, W, C) float32
+        ``|a - b|`` per channel (NaN where either is NaN).
+
+    Raises
+    ------
+    SceneError
+        A file that cannot be read, lacks a channel, or differs in size.
+    """
+    from .errors import SceneError
+
+    a = read_image(path_a, channels)
+    b = read_image(path_b, channels)
+    if a.shape != b.shape:
+        raise SceneError(
+            f"{path_a} is {a.shape[1]}x{a.shape[0]} but {path_b} is {b.shape[1]}x{b.shape[0]}: images differ in size"
+        )
+    result = compare_arrays(a, b, fail=fail, fail_percent=fail_percent, hard_fail=hard_fail)
+    with np.errstate(invalid="ignore"):
+        difference = np.abs(a - b).astype(np.float32)
+    return result, difference
+
+
+def write_difference(path: str | os.PathLike, difference: np.ndarray, channels: tuple[str, ...]) -> None:
+    """Write ``|a - b|`` atomically: EXR keeps the float values and channel names; PNG is clamped to [0, 1]."""
+    import OpenImageIO as oiio
+
+    from .film import AtomicOutput, _spec, _write_buffer, encode_srgb, output_format
+
+    fmt = output_format(path)
+    h, w, c = difference.shape
+    with AtomicOutput(path) as tmp:
+        if fmt == "exr":
+            spec = _spec(w, h, list(channels), oiio.FLOAT, {})
+            spec.attribute("compression", "zip")
+            _write_buffer(tmp, spec, difference, path)
+        else:
+            rgb = difference[..., :3] if c >= 3 else np.repeat(difference[..., :1], 3, axis=-1)
+            spec = _spec(w, h, ["R", "G", "B"], oiio.UINT8, {})
+            _write_buffer(tmp, spec, encode_srgb(rgb), path)
