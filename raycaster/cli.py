@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 EXIT_OK = 0
+EXIT_DIFFERENT = 1
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
 
@@ -51,7 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_ArgumentParser)
 
     r = sub.add_parser("render", help="render a scene file to EXR or PNG")
-    r.add_argument("scene", help="scene file (.toml)")
+    r.add_argument("scene", help="scene file (.toml, or glTF 2.0 .gltf/.glb)")
     r.add_argument("-o", "--output", help="output .exr or .png (default: <scene stem>.exr here)")
     r.add_argument("--width", type=_positive_int, help="override [image] width")
     r.add_argument("--height", type=_positive_int, help="override [image] height")
@@ -66,7 +67,47 @@ def build_parser() -> argparse.ArgumentParser:
         help="for PNG: write this pass alone",
     )
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
+    r.add_argument("--camera", help="glTF only: which camera (index into cameras, or a camera or node name)")
+
+    p = sub.add_parser("probe", help="print the shading of one pixel's ray, term by term")
+    p.add_argument("scene", help="scene file (.toml, .gltf or .glb)")
+    p.add_argument("row", nargs="?", type=int, help="pixel row (0 at the top)")
+    p.add_argument("col", nargs="?", type=int, help="pixel column (0 at the left)")
+    p.add_argument("--pixel", nargs=2, type=int, metavar=("ROW", "COL"), help="the pixel, instead of ROW COL")
+    p.add_argument("--width", type=_positive_int, help="override [image] width (probe a render of this size)")
+    p.add_argument("--height", type=_positive_int, help="override [image] height")
+    p.add_argument("--camera", help="glTF only: which camera")
+    p.add_argument("--json", action="store_true", help="print JSON instead of text")
+
+    d = sub.add_parser("diff", help="compare two images, like OIIO's idiff (exit 1 over the thresholds)")
+    d.add_argument("a", help="first image (the reference for FLIP)")
+    d.add_argument("b", help="second image")
+    d.add_argument("-o", "--output", help="write |A - B| to this .exr (or .png)")
+    d.add_argument("--channels", default="R,G,B", help="comma-separated channels to compare (default R,G,B)")
+    d.add_argument("--fail", type=_finite_float, default=None, help="a pixel fails over this error (0.004)")
+    d.add_argument("--failpercent", type=_finite_float, default=None, help="allowed %% of failing pixels (0.02)")
+    d.add_argument("--hardfail", type=_finite_float, default=None, help="no pixel may exceed this error (0.012)")
+    d.add_argument("--json", action="store_true", help="print JSON instead of text")
     return parser
+
+
+def _load(args: argparse.Namespace):
+    """The scene named on the command line; glTF files take the size and camera options."""
+    from .parser import load_scene
+
+    path = Path(args.scene)
+    if path.suffix.lower() in (".gltf", ".glb"):
+        from .gltf import load_gltf_scene
+
+        camera = args.camera
+        if camera is not None and camera.isdigit():
+            camera = int(camera)
+        return load_gltf_scene(path, width=args.width, height=args.height, camera=camera)
+    if args.camera is not None:
+        from .errors import SceneError
+
+        raise SceneError(f"--camera: only for glTF scenes; {path} sets its camera in [camera]")
+    return load_scene(path)
 
 
 class _Progress:
@@ -90,7 +131,6 @@ class _Progress:
 
 def _render(args: argparse.Namespace) -> int:
     from .film import output_format, write_image
-    from .parser import load_scene
     from .render import default_threads, render
 
     scene_path = Path(args.scene)
@@ -100,7 +140,7 @@ def _render(args: argparse.Namespace) -> int:
         from .film import OutputError
 
         raise OutputError(f"{out}: the output directory {out.parent} does not exist")
-    scene = load_scene(scene_path)
+    scene = _load(args)
     width = args.width or scene.image.width
     height = args.height or scene.image.height
     samples = args.samples or scene.image.samples
@@ -123,6 +163,58 @@ def _render(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _probe(args: argparse.Namespace) -> int:
+    import json
+
+    from .probe import format_probe, probe_dict, probe_pixel
+
+    if args.pixel is not None and args.row is None:
+        row, col = args.pixel
+    elif args.pixel is None and args.row is not None and args.col is not None:
+        row, col = args.row, args.col
+    else:
+        from .errors import SceneError
+
+        raise SceneError("probe: give the pixel as ROW COL or as --pixel ROW COL (one of the two)")
+    scene = _load(args)
+    probe = probe_pixel(scene, row, col, width=args.width, height=args.height)
+    print(json.dumps(probe_dict(probe), indent=2) if args.json else format_probe(probe))
+    return EXIT_OK
+
+
+def _diff(args: argparse.Namespace) -> int:
+    import json
+
+    from . import imagediff
+
+    channels = tuple(c.strip() for c in args.channels.split(",") if c.strip())
+    if not channels:
+        from .errors import SceneError
+
+        raise SceneError("--channels: expected channel names such as R,G,B")
+    if args.output:
+        from .film import output_format
+
+        output_format(args.output)  # a bad extension fails before the comparison
+    thresholds = {
+        "fail": imagediff.DEFAULT_FAIL if args.fail is None else args.fail,
+        "fail_percent": imagediff.DEFAULT_FAIL_PERCENT if args.failpercent is None else args.failpercent,
+        "hard_fail": imagediff.DEFAULT_HARD_FAIL if args.hardfail is None else args.hardfail,
+    }
+    result, difference = imagediff.compare_files(args.a, args.b, channels=channels, **thresholds)
+    if args.output:
+        imagediff.write_difference(args.output, difference, channels)
+    if args.json:
+        data = {k: (None if isinstance(v, float) and v != v else v) for k, v in result.as_dict().items()}
+        data["psnr"] = None if result.psnr == float("inf") else result.psnr
+        print(json.dumps({"a": args.a, "b": args.b, "channels": list(channels), **data}, indent=2))
+    else:
+        h, w, _ = difference.shape
+        print(f"{args.a} vs {args.b}: {w}x{h}, channels {','.join(channels)}")
+        print(result.summary())
+    return EXIT_OK if result.passed else EXIT_DIFFERENT
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns the exit status."""
     parser = build_parser()
@@ -132,6 +224,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "render":
             return _render(args)
+        if args.command == "probe":
+            return _probe(args)
+        if args.command == "diff":
+            return _diff(args)
         parser.error(f"unknown command {args.command!r}")
     except SceneError as exc:
         print(f"error: {exc}", file=sys.stderr)
