@@ -30,3 +30,16 @@ def assert_finite(*arrays: np.ndarray) -> None:
     for a in arrays:
         bad = ~np.isfinite(a)
         assert not bad.any(), f"{int(bad.sum())} non-finite values"
+
+
+#: Examples run by the fuzz tests, per test and outcome; tests add to it and the
+#: terminal summary prints it, so CI's log shows how much was fuzzed.
+FUZZ_COUNTS: dict[str, dict[str, int]] = {}
+
+
+def pytest_terminal_summary(terminalreporter):
+    if FUZZ_COUNTS:
+        terminalreporter.section("fuzz examples")
+        for test, outcomes in FUZZ_COUNTS.items():
+            detail = ", ".join(f"{n} {outcome}" for outcome, n in sorted(outcomes.items()))
+            terminalreporter.write_line(f"{test}: {sum(outcomes.values())} ({detail})")

@@ -1161,3 +1161,40 @@ def test_the_worked_example_in_the_docs_loads(tmp_path):
     scene = load_scene(tmp_path / "example.toml")
     assert [obj.shape.kind for obj in scene.objects] == ["sphere", "plane", "mesh"]
     assert [light.name for light in scene.lights] == ["lights[0]", "key light"]
+
+
+# -- magnitudes: what float32 Embree and float64 shading can hold -----------------------
+
+
+def test_numbers_beyond_the_largest_magnitude():
+    with pytest.raises(SceneError) as info:
+        parse_scene({"camera": {"eye": [1e13, 0, 0]}}, "x.toml")
+    assert str(info.value) == (
+        "x.toml: camera.eye: expected an array of 3 numbers, each of magnitude at most 1e12, "
+        "got [10000000000000.0, 0, 0]"
+    )
+    with pytest.raises(SceneError) as info:
+        parse_scene({"objects": [{"shape": "sphere", "radius": 2**70}]}, "x.toml")
+    assert str(info.value) == (
+        "x.toml: objects[0].radius: expected a number of magnitude at most 1e12, got 1180591620717411303424"
+    )
+
+
+@pytest.mark.parametrize(
+    ("obj", "reach"),
+    [
+        ({"shape": "sphere", "center": [1e12, 0, 0], "radius": 1e12}, "2e+12"),
+        ({"shape": "sphere", "radius": 1e6, "transform": {"scale": 1e7}}, "1e+13"),
+        ({"shape": "box", "size": 1e12}, "8.66e+11"),  # within: half the diagonal
+    ],
+)
+def test_an_object_may_not_reach_beyond_the_largest_magnitude(obj, reach):
+    if reach == "8.66e+11":
+        parse_scene({"objects": [obj]})
+        return
+    with pytest.raises(SceneError) as info:
+        parse_scene({"objects": [obj]}, "x.toml")
+    assert str(info.value) == (
+        f"x.toml: objects[0]: reaches {reach} from the origin; a scene must lie within 1e12 of it "
+        "(Embree traces in float32)"
+    )
