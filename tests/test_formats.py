@@ -647,3 +647,20 @@ def test_lights_spot_gltf(shared_data):
     spots = [term["spot"] for term in hit.lights]
     assert spots[0] == pytest.approx(1.0) and spots[1] == 0.0 and spots[2] == 0.0
     assert hit.lights[0]["attenuation"] == pytest.approx(1 / 25)  # 1 / d^2 at d = 5
+
+
+def test_project_gltf_scene():
+    # scenes/gltf-lights.gltf (scenes/make_formats.py): the camera node is at
+    # (0, 0, 6.5) in a rig at (0, 1.9, 0.3) (T R S: its translation is in the
+    # rig's frame), turned to look along (0, -0.22, -1) without roll.
+    scene = load_scene(Path(__file__).parent.parent / "scenes" / "gltf-lights.gltf")
+    np.testing.assert_allclose(scene.camera.eye, [0.0, 1.9, 6.8], atol=1e-6)
+    view = scene.camera.look_at - scene.camera.eye
+    np.testing.assert_allclose(view, np.array([0, -0.22, -1]) / math.hypot(0.22, 1), atol=1e-6)
+    assert (scene.image.width, scene.image.height) == (768, 480)  # 480 high, aspectRatio 1.6
+    assert [light.type for light in scene.lights] == ["spot", "point", "directional"]
+    assert [o.name for o in scene.objects] == ["Floor", "RoughBall", "GlossyBall", "GoldBall"]
+    gold = scene.objects[3].shape.triangles.materials[0]
+    assert gold.specular.tolist() == [1.0, 0.77, 0.34] and gold.shininess == roughness_to_shininess(0.4)
+    frame = raycaster.render(scene, 64, 40, threads=1)
+    assert np.isfinite(frame.color).all() and frame.alpha.mean() > 0.5
