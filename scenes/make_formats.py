@@ -149,8 +149,9 @@ def write_gltf() -> None:
         pbr("glossy_plastic", [0.1, 0.5, 0.1], 0.0, 0.3),
         pbr("gold", [1.0, 0.77, 0.34], 1.0, 0.4),
     ]
-    floor = trimesh.creation.box(extents=[24, 0.1, 24])
-    floor.apply_translation([0, -0.05, 0])
+    # A single quad: a box's shared corner vertices would average its normals.
+    corners = [[-12, 0, -12], [12, 0, -12], [12, 0, 12], [-12, 0, 12]]
+    floor = trimesh.Trimesh(corners, [[0, 3, 2], [0, 2, 1]], process=False)
     sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.7)
     nodes = [
         {"name": "Floor", "mesh": mesh(floor, 0, "floor")},
