@@ -75,6 +75,14 @@ class Accelerator:
             # before worker threads share the scene.
             self._scene.run(np.zeros((1, 3), np.float32), np.array([[0, 0, 1]], np.float32), output=1)
 
+    def run(self, origins: np.ndarray, directions: np.ndarray) -> dict:
+        """embreex's own answer for (n, 3) float32 C-contiguous rays, as it gives it.
+
+        The render loop's call: no copies, no :class:`RayHits`. Misses have
+        ``geomID`` -1 and ``tfar`` left at embreex's 1e37.
+        """
+        return self._scene.run(origins, directions, output=1)
+
     def intersect(self, origins: np.ndarray, directions: np.ndarray) -> RayHits:
         """Nearest hits of rays ``origins`` + t ``directions``, t > 0.
 

@@ -231,6 +231,59 @@ def _write_buffer(path: Path, spec, data: np.ndarray, final: Path) -> None:
         raise OutputError(f"{final}: writing failed: {err or oiio.geterror() or 'unknown error (disk full?)'}")
 
 
+class StreamingEXR:
+    """An EXR of every pass, written band by band, top to bottom, as bands finish.
+
+    OpenImageIO's ``write_scanlines`` hands each band to OpenEXR, which
+    compresses and writes it in blocks of 16 scanlines: no full-resolution pass
+    is ever held. Use as a context manager; the file is complete once it exits.
+
+    Parameters
+    ----------
+    path : Path
+        Where to write (the temporary file of an :class:`AtomicOutput`).
+    width, height : int
+    metadata : dict
+        Header attributes, as :attr:`Frame.metadata`.
+    final : Path, optional
+        The name used in error messages.
+    """
+
+    def __init__(self, path: Path, width: int, height: int, metadata: dict, *, final: Path | None = None) -> None:
+        self.path, self.width, self.height, self.metadata = Path(path), width, height, metadata
+        self.final = final or self.path
+        self.out = None
+        self.next_row = 0
+
+    def __enter__(self) -> StreamingEXR:
+        import OpenImageIO as oiio
+
+        names, _ = Frame.empty(1, 1, np.zeros(3)).exr_channels()
+        spec = _spec(self.width, self.height, names, oiio.FLOAT, self.metadata)
+        spec.attribute("compression", "zip")
+        self.out = oiio.ImageOutput.create(str(self.path))
+        if self.out is None or not self.out.open(str(self.path), spec):
+            err = self.out.geterror() if self.out is not None else oiio.geterror()
+            raise OutputError(f"{self.final}: OpenImageIO cannot write this file: {err}")
+        return self
+
+    def write_rows(self, row0: int, band: Frame) -> None:
+        """Write ``band`` (a :class:`Frame` of whole rows) as rows ``row0 ..``; bands must come in order."""
+        if row0 != self.next_row:
+            raise ValueError(f"bands must be written in order: expected row {self.next_row}, got {row0}")
+        _, data = band.exr_channels()
+        row1 = row0 + band.height
+        if not self.out.write_scanlines(row0, row1, 0, np.ascontiguousarray(data)):
+            raise OutputError(f"{self.final}: writing failed: {self.out.geterror() or 'disk full?'}")
+        self.next_row = row1
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        ok = self.out.close()
+        if exc_type is None and (not ok or self.next_row != self.height):
+            raise OutputError(f"{self.final}: writing failed: {self.out.geterror() or 'incomplete image'}")
+        return False
+
+
 def write_image(
     frame: Frame,
     path: str | os.PathLike,

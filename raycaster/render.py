@@ -19,11 +19,14 @@ import os
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
+from . import kernels
 from .accel import Accelerator
 from .errors import SceneError
 from .film import Frame
@@ -93,10 +96,18 @@ class PreparedScene:
     triangle_counts: list[int] = field(default_factory=list)
     refine: list[bool] = field(default_factory=list)
     inverse: list[np.ndarray] = field(default_factory=list)
+    _any_curved: bool | None = field(default=None, repr=False)
 
     @property
     def triangle_count(self) -> int:
         return int(self.offsets[-1])
+
+    @property
+    def any_curved(self) -> bool:
+        """Whether some triangles stand for a quadric, so their hits are refined."""
+        if self._any_curved is None:
+            self._any_curved = bool(self.curved.any())
+        return self._any_curved
 
 
 def prepare(
@@ -231,79 +242,124 @@ def _unit(x: np.ndarray, fallback: np.ndarray) -> np.ndarray:
     return np.where(ok, x / np.where(ok, length, 1.0), fallback)
 
 
-def trace(prep: PreparedScene, origins: np.ndarray, directions: np.ndarray) -> SurfaceHits:
-    """Intersect camera-relative rays and build the surface record of the hits.
-
-    Parameters
-    ----------
-    prep : PreparedScene
-    origins, directions : (n, 3) float64
-        Relative to ``prep.origin``; directions of unit length.
-    """
-    hits = prep.accel.intersect(origins, directions)
+def _surface_numpy(prep: PreparedScene, hits, origins: np.ndarray, directions: np.ndarray):
+    """The surface record in numpy: what :func:`raycaster.kernels._surface` computes in one loop."""
     lanes = np.flatnonzero(hits.mask)
-    o = origins[lanes]
-    d = directions[lanes]
+    o = origins[lanes].astype(np.float64)
+    d = directions[lanes].astype(np.float64)
     obj = hits.geom[lanes].astype(np.int64)
     tri = hits.prim[lanes].astype(np.int64)
     g = prep.offsets[obj] + tri
     t = hits.t[lanes].astype(np.float64)
     v = -d
     ng = _unit(hits.ng[lanes].astype(np.float64), v)
-
-    u_b = hits.u[lanes].astype(np.float64)[:, None]
-    v_b = hits.v[lanes].astype(np.float64)[:, None]
-    corners = prep.corner_normals[g].astype(np.float64)
-    interpolated = (1.0 - u_b - v_b) * corners[:, 0] + u_b * corners[:, 1] + v_b * corners[:, 2]
-    # A zero-length interpolated normal (opposite vertex normals, or zeros in a
-    # file) has no direction: use the triangle's own.
-    n = _unit(interpolated, ng)
-    n = np.where(prep.flat[g][:, None], ng, n)
-
-    # Curved parts of primitives: move the hit onto the true quadric and take
-    # its exact normal. The ray parameter is the same in object space because
-    # the object-space direction is not renormalised.
-    curved = prep.curved[g]
-    if curved.any():
-        for k in np.unique(obj[curved]):
-            sel = np.flatnonzero(curved & (obj == k))
-            m_inv = prep.inverse[k]
-            world_o = o[sel] + prep.origin
-            o_obj = transform_points(m_inv, world_o)
-            d_obj = d[sel] @ m_inv[:3, :3].T
-            shape = prep.scene.objects[k].shape
-            t_exact, n_obj = shape.refine(o_obj, d_obj, t[sel])
-            t[sel] = t_exact
-            n[sel] = transform_normals(prep.scene.objects[k].transform, n_obj)
-
-    point = o + t[:, None] * d
+    n = ng.copy()
+    if prep.corner_normals.shape[0]:
+        u_b = hits.u[lanes].astype(np.float64)[:, None]
+        v_b = hits.v[lanes].astype(np.float64)[:, None]
+        corners = prep.corner_normals[g].astype(np.float64)
+        interpolated = (1.0 - u_b - v_b) * corners[:, 0] + u_b * corners[:, 1] + v_b * corners[:, 2]
+        # A zero-length interpolated normal (opposite vertex normals, or zeros in a
+        # file) has no direction: use the triangle's own.
+        n = np.where(prep.flat[g][:, None], ng, _unit(interpolated, ng))
     # Two-sided surfaces: where the triangle faces away from the viewer, turn
     # both normals round, so open meshes seen from behind are lit like the front.
     back = np.einsum("ij,ij->i", ng, v) < 0.0
     ng[back] *= -1.0
     n[back] *= -1.0
+    point = o + t[:, None] * d
+    return lanes, t, point, n, ng, obj, tri, prep.material[g], back, prep.curved[g]
+
+
+def trace(prep: PreparedScene, origins: np.ndarray, directions: np.ndarray) -> SurfaceHits:
+    """Intersect camera-relative rays and build the surface record of the hits.
+
+    Embree traces the rays rounded to float32; the hit points, normals and the
+    refinement onto curved surfaces are then worked out in float64 from the rays
+    as given (the renderer gives float32 rays, the probe float64 ones).
+
+    Parameters
+    ----------
+    prep : PreparedScene
+    origins, directions : (n, 3) float32 or float64
+        Relative to ``prep.origin``; directions of unit length.
+    """
+    o = _float_rays(origins)
+    d = _float_rays(directions)
+    hits = prep.accel.intersect(o, d)
+    kern = kernels.get()
+    if kern is not None and hits.t.shape[0]:
+        lanes, t, point, n, ng, obj, tri, mat, back, refine = kern.surface(
+            hits.geom, hits.prim, hits.u, hits.v, hits.ng, hits.t, o, d,
+            prep.offsets, prep.corner_normals, prep.flat, prep.curved, prep.material,
+        )  # fmt: skip
+    else:
+        lanes, t, point, n, ng, obj, tri, mat, back, refine = _surface_numpy(prep, hits, o, d)
+    if refine.any():
+        _refine_curved(prep, o, d, lanes, t, point, n, obj, back, refine)
     return SurfaceHits(
-        lanes=lanes,
-        t=t,
-        point=point,
-        normal=n,
-        geometric_normal=ng,
-        obj=obj,
-        triangle=tri,
-        material=prep.material[g],
+        lanes=lanes, t=t, point=point, normal=n, geometric_normal=ng, obj=obj, triangle=tri, material=mat
     )
+
+
+def _float_rays(a: np.ndarray) -> np.ndarray:
+    a = np.asarray(a)
+    return np.ascontiguousarray(a, a.dtype if a.dtype in (np.float32, np.float64) else np.float64)
+
+
+def _refine_curved(prep, o, d, lanes, t, point, n, obj, back, refine) -> None:
+    """Move hits on curved parts of primitives onto the true quadric, in place.
+
+    Each takes the exact normal there. The ray parameter is the same in object
+    space because the object-space direction is not renormalised.
+    """
+    for k in np.unique(obj[refine]):
+        sel = np.flatnonzero(refine & (obj == k))
+        rays = lanes[sel]
+        o_k = o[rays].astype(np.float64)
+        d_k = d[rays].astype(np.float64)
+        m_inv = prep.inverse[k]
+        o_obj = transform_points(m_inv, o_k + prep.origin)
+        d_obj = d_k @ m_inv[:3, :3].T
+        shape = prep.scene.objects[k].shape
+        t_exact, n_obj = shape.refine(o_obj, d_obj, t[sel])
+        t[sel] = t_exact
+        point[sel] = o_k + t_exact[:, None] * d_k
+        n_world = transform_normals(prep.scene.objects[k].transform, n_obj)
+        n_world[back[sel]] *= -1.0
+        n[sel] = n_world
 
 
 def shade_surface(
     prep: PreparedScene, surf: SurfaceHits, directions: np.ndarray, *, keep_terms: bool = False
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[LightTerms]]:
-    """The ambient, diffuse and specular passes (each (m, 3)) at the hits of :func:`trace`."""
-    v = -directions[surf.lanes]
+    """The ambient, diffuse and specular passes (each (m, 3)) at the hits of :func:`trace`.
+
+    ``directions`` are the rays given to :func:`trace`. With ``keep_terms`` the
+    per-light terms come from :func:`raycaster.shading.phong_model` as well (for the probe).
+    """
+    d = _float_rays(directions)
+    m = surf.material
+    kern = kernels.get()
+    terms: list[LightTerms] = []
+    if kern is not None:
+        codes, table = kernels.pack_lights(prep.lights)
+        ambient, diffuse, specular = kern.shade(
+            surf.point, surf.normal, surf.lanes, d, m,
+            prep.rho_a, prep.rho_d, prep.rho_s, prep.alpha, _shiny(prep), _total_ambient(prep), codes, table,
+        )  # fmt: skip
+        if keep_terms:
+            terms = _phong(prep, surf, d, keep_terms=True)[3]
+        return ambient, diffuse, specular, terms
+    return _phong(prep, surf, d, keep_terms=keep_terms)
+
+
+def _phong(prep: PreparedScene, surf: SurfaceHits, d: np.ndarray, *, keep_terms: bool):
     m = surf.material
     return phong_model(
         surf.point,
         surf.normal,
-        v,
+        -d[surf.lanes].astype(np.float64),
         prep.rho_a[m],
         prep.rho_d[m],
         prep.rho_s[m],
@@ -360,21 +416,69 @@ def pixel_samples(row0: int, row1: int, width: int, samples: int, seed: int) -> 
     return (rows_i[:, None] + dr).ravel(), (cols_i[:, None] + dc).ravel()
 
 
-def _render_band(prep: PreparedScene, frame: Frame, row0: int, row1: int, samples: int, seed: int) -> None:
-    scene = prep.scene
-    cam = scene.camera
-    width = prep.width
-    count = (row1 - row0) * width
-    rows, cols = pixel_samples(row0, row1, width, samples, seed)
-    origins, directions = cam.generate_rays(rows, cols, width, prep.height, relative=True)
-    # Zero when the BVH is camera-relative (the default).
-    origins += cam.eye - prep.origin
-    surf = trace(prep, origins, directions)
-    ambient, diffuse, specular, _ = shade_surface(prep, surf, directions)
+@dataclass
+class _BandContext:
+    """What every band of one render shares, worked out once per render."""
 
+    kern: object  # the compiled kernels, or None for the numpy path
+    perspective: bool
+    basis: np.ndarray  # (3, 3) rows u, v, w
+    window: np.ndarray  # (4,) left, right, bottom, top
+    near: float
+    offset: np.ndarray  # camera eye relative to the BVH frame (zero when recentred)
+    codes: np.ndarray
+    table: np.ndarray
+    shiny: np.ndarray
+    total_ambient: np.ndarray
+    fused: bool
+
+
+def _context(prep: PreparedScene) -> _BandContext:
+    cam = prep.scene.camera
+    kern = kernels.get()
+    codes, table = kernels.pack_lights(prep.lights)
+    return _BandContext(
+        kern=kern,
+        perspective=cam.type == "perspective",
+        basis=np.array(cam.basis()),
+        window=np.array(cam.window_for(prep.width, prep.height)),
+        near=cam.near_distance,
+        offset=cam.eye - prep.origin,
+        codes=codes,
+        table=table,
+        shiny=_shiny(prep),
+        total_ambient=_total_ambient(prep),
+        # No hit needs refining onto a quadric: surface, shading and film in one pass.
+        fused=kern is not None and not prep.any_curved and not prep.accel.empty,
+    )
+
+
+def _band_rays(prep: PreparedScene, row0: int, row1: int, samples: int, seed: int, ctx: _BandContext):
+    """Camera-relative float32 rays through the samples of rows ``row0 .. row1 - 1``."""
+    cam = prep.scene.camera
+    width, height = prep.width, prep.height
+    if ctx.kern is None:
+        rows, cols = pixel_samples(row0, row1, width, samples, seed)
+        origins, directions = cam.generate_rays(rows, cols, width, height, relative=True)
+        origins += ctx.offset
+        return origins.astype(np.float32), directions.astype(np.float32)
+    n = (row1 - row0) * width * samples
+    origins = np.empty((n, 3), np.float32)
+    directions = np.empty((n, 3), np.float32)
+    view = (ctx.perspective, ctx.basis, ctx.window, ctx.near, width, height, ctx.offset)
+    if samples == 1:
+        ctx.kern.centre_rays(*view, row0, row1, origins, directions)
+    else:
+        rows, cols = pixel_samples(row0, row1, width, samples, seed)
+        ctx.kern.camera_rays(*view, rows, cols, origins, directions)
+    return origins, directions
+
+
+def _film_numpy(prep, surf, ambient, diffuse, specular, samples, count, out: Frame) -> None:
+    """Box-filter a band's samples into its pixels: what :func:`raycaster.kernels._film` does in one loop."""
     n_rays = count * samples
-    _, _, w = cam.basis()
-    cam_rel = cam.eye - prep.origin
+    _, _, w = prep.scene.camera.basis()
+    cam_rel = prep.scene.camera.eye - prep.origin
     depth_hit = (cam_rel - surf.point) @ w  # distance in front of the eye along -w
 
     def gather(values: np.ndarray, fill: float) -> np.ndarray:
@@ -384,25 +488,78 @@ def _render_band(prep: PreparedScene, frame: Frame, row0: int, row1: int, sample
 
     hit = np.zeros(n_rays, bool)
     hit[surf.lanes] = True
-    hit = hit.reshape(count, samples)
-    coverage = hit.mean(axis=1)
+    coverage = hit.reshape(count, samples).mean(axis=1)
     amb = gather(ambient, 0.0).mean(axis=1)
     dif = gather(diffuse, 0.0).mean(axis=1)
     spe = gather(specular, 0.0).mean(axis=1)
-    color = amb + dif + spe + (1.0 - coverage)[:, None] * scene.image.background
-    depth = gather(depth_hit, np.inf).min(axis=1)
-    nrm = gather(surf.normal, 0.0).sum(axis=1)
-    nrm = _unit(nrm, np.zeros((count, 3)))
+    out.color[:] = amb + dif + spe + (1.0 - coverage)[:, None] * prep.scene.image.background
+    out.alpha[:] = coverage
+    out.depth[:] = gather(depth_hit, np.inf).min(axis=1)
+    out.normal[:] = _unit(gather(surf.normal, 0.0).sum(axis=1), np.zeros((count, 3)))
+    out.ambient[:] = amb
+    out.diffuse[:] = dif
+    out.specular[:] = spe
 
-    sl = slice(row0, row1)
-    shape3 = (row1 - row0, width, 3)
-    frame.color[sl] = color.reshape(shape3)
-    frame.alpha[sl] = coverage.reshape(shape3[:2])
-    frame.depth[sl] = depth.reshape(shape3[:2])
-    frame.normal[sl] = nrm.reshape(shape3)
-    frame.ambient[sl] = amb.reshape(shape3)
-    frame.diffuse[sl] = dif.reshape(shape3)
-    frame.specular[sl] = spe.reshape(shape3)
+
+def _band_views(frame: Frame, row0: int, row1: int) -> Frame:
+    """Rows ``row0 .. row1 - 1`` of every pass as (pixels, ...) views, for the film to fill."""
+
+    def rows(a: np.ndarray) -> np.ndarray:
+        return a[row0:row1].reshape((row1 - row0) * a.shape[1], *a.shape[2:])
+
+    return Frame(
+        color=rows(frame.color), alpha=rows(frame.alpha), depth=rows(frame.depth), normal=rows(frame.normal),
+        ambient=rows(frame.ambient), diffuse=rows(frame.diffuse), specular=rows(frame.specular),
+    )  # fmt: skip
+
+
+def _render_band(
+    prep: PreparedScene,
+    frame: Frame,
+    row0: int,
+    row1: int,
+    samples: int,
+    seed: int,
+    *,
+    local: bool = False,
+    ctx: _BandContext | None = None,
+) -> None:
+    """Render rows ``row0 .. row1 - 1`` into ``frame`` (or, with ``local``, into all of a band-sized frame)."""
+    ctx = ctx or _context(prep)
+    kern = ctx.kern
+    count = (row1 - row0) * prep.width
+    origins, directions = _band_rays(prep, row0, row1, samples, seed, ctx)
+    out = _band_views(frame, 0, row1 - row0) if local else _band_views(frame, row0, row1)
+    eye, w, background = ctx.offset, ctx.basis[2], prep.scene.image.background
+    if ctx.fused:
+        hits = prep.accel.run(origins, directions)
+        kern.render_band(
+            samples, hits["geomID"], hits["primID"], hits["u"], hits["v"], hits["Ng"], hits["tfar"],
+            origins, directions, prep.offsets, prep.corner_normals, prep.flat, prep.material,
+            prep.rho_a, prep.rho_d, prep.rho_s, prep.alpha, ctx.shiny, ctx.total_ambient, ctx.codes, ctx.table,
+            eye, w, background,
+            out.color, out.alpha, out.depth, out.normal, out.ambient, out.diffuse, out.specular,
+        )  # fmt: skip
+        return
+    surf = trace(prep, origins, directions)
+    ambient, diffuse, specular, _ = shade_surface(prep, surf, directions)
+    if kern is None:
+        _film_numpy(prep, surf, ambient, diffuse, specular, samples, count, out)
+        return
+    kern.film(
+        samples, surf.lanes, surf.point, surf.normal, ambient, diffuse, specular, eye, w, background,
+        out.color, out.alpha, out.depth, out.normal, out.ambient, out.diffuse, out.specular,
+    )  # fmt: skip
+
+
+def _shiny(prep: PreparedScene) -> np.ndarray:
+    """(K,) bool: materials with a non-zero ``rho_s`` (the others need no ``phong ** alpha``)."""
+    return np.any(prep.rho_s != 0, axis=1)
+
+
+def _total_ambient(prep: PreparedScene) -> np.ndarray:
+    """The sum of every light's ``I_a``: the lecture's ambient term ignores where lights are."""
+    return sum((light.ambient for light in prep.lights), np.zeros(3))
 
 
 def default_threads() -> int:
@@ -482,45 +639,171 @@ def render(
     check_render_memory(width, height, samples, threads=threads, band_pixels=BAND_PIXELS)  # before any work
     if prepared is None or (prepared.width, prepared.height) != (width, height) or prepared.scene is not scene:
         prepared = prepare(scene, width, height)
-    frame = Frame.empty(height, width, scene.image.background)
-    band_rows = max(1, BAND_PIXELS // (width * samples))
-    bands = [(r, min(r + band_rows, height)) for r in range(0, height, band_rows)]
+    # Every pixel is written by its band, so the passes need no filling first.
+    frame = _empty_frame(height, width)
+    bands = _bands(width, height, samples)
     cancel = cancel or threading.Event()
+    ctx = _context(prepared)
     seed = scene.image.seed
 
-    def work(band: tuple[int, int]) -> int:
-        if cancel.is_set():
-            return 0
-        _render_band(prepared, frame, band[0], band[1], samples, seed)
-        return band[1] - band[0]
+    def work(i: int) -> int:
+        if not cancel.is_set():
+            _render_band(prepared, frame, *bands[i], samples, seed, ctx=ctx)
+        return bands[i][1] - bands[i][0]
 
     done = 0
-    if threads == 1:
-        for band in bands:
-            if cancel.is_set():
-                raise KeyboardInterrupt
-            done += work(band)
-            if progress:
-                progress(done, height)
-    else:
-        with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="raycaster") as pool:
-            pending = {pool.submit(work, band) for band in bands}
-            try:
-                while pending:
-                    finished, pending = wait(pending, timeout=0.1, return_when=FIRST_COMPLETED)
-                    for fut in finished:
-                        done += fut.result()
-                    if progress and finished:
-                        progress(done, height)
-                    if cancel.is_set():
-                        raise KeyboardInterrupt
-            except BaseException:
-                cancel.set()
-                for fut in pending:
-                    fut.cancel()
-                raise
+
+    def finished(i: int, rows: int) -> None:
+        nonlocal done
+        done += rows
+        if progress:
+            progress(done, height)
+
+    _run_in_order(len(bands), work, finished, threads, cancel, ahead=len(bands))
     frame.metadata = frame_metadata(prepared, samples, threads, time.perf_counter() - start)
     return frame
+
+
+def _empty_frame(height: int, width: int) -> Frame:
+    return Frame(
+        color=np.empty((height, width, 3), np.float32),
+        alpha=np.empty((height, width), np.float32),
+        depth=np.empty((height, width), np.float32),
+        normal=np.empty((height, width, 3), np.float32),
+        ambient=np.empty((height, width, 3), np.float32),
+        diffuse=np.empty((height, width, 3), np.float32),
+        specular=np.empty((height, width, 3), np.float32),
+    )
+
+
+def _bands(width: int, height: int, samples: int) -> list[tuple[int, int]]:
+    """Whole-row bands of about :data:`BAND_PIXELS` rays, top to bottom."""
+    band_rows = max(1, BAND_PIXELS // (width * samples))
+    return [(r, min(r + band_rows, height)) for r in range(0, height, band_rows)]
+
+
+def _run_in_order(
+    count: int,
+    work: Callable[[int], object],
+    finished: Callable[[int, object], None],
+    threads: int,
+    cancel: threading.Event,
+    *,
+    ahead: int,
+) -> None:
+    """Run ``work(0 .. count - 1)`` on ``threads`` threads; ``finished(i, result)`` in order of ``i``.
+
+    ``finished`` runs on the calling thread. At most ``ahead`` items are started
+    beyond the oldest unfinished one, which bounds the results held (the
+    streaming writer's memory). A set ``cancel`` (or Ctrl-C) stops new items and
+    raises :class:`KeyboardInterrupt`.
+    """
+    if threads == 1:
+        for i in range(count):
+            if cancel.is_set():
+                raise KeyboardInterrupt
+            finished(i, work(i))
+        return
+    with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="raycaster") as pool:
+        futures: dict[int, object] = {}
+        submitted = 0
+        try:
+            for i in range(count):
+                while submitted < count and submitted < i + max(1, ahead):
+                    futures[submitted] = pool.submit(work, submitted)
+                    submitted += 1
+                while True:
+                    if cancel.is_set():
+                        raise KeyboardInterrupt
+                    try:
+                        result = futures[i].result(timeout=0.1)
+                        break
+                    except FutureTimeout:
+                        continue
+                del futures[i]
+                if cancel.is_set():
+                    raise KeyboardInterrupt
+                finished(i, result)
+        except BaseException:
+            cancel.set()
+            for fut in futures.values():
+                fut.cancel()
+            raise
+
+
+def render_to_file(
+    scene: Scene,
+    path,
+    width: int | None = None,
+    height: int | None = None,
+    samples: int | None = None,
+    threads: int | None = None,
+    *,
+    prepared: PreparedScene | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    cancel: threading.Event | None = None,
+    exposure: float = 0.0,
+    pass_name: str = "beauty",
+):
+    """Render straight into an image file, as :func:`render` then :func:`raycaster.write_image` would.
+
+    An EXR is streamed: bands go to the file, in order, as they finish, and at
+    most a few bands per thread are held, so memory does not grow with the
+    image (``docs/performance.md`` gives the bound). The file appears atomically
+    and not at all on an error or Ctrl-C. Its header lacks only
+    ``raycaster:render_seconds``, unknown when the header is written. A PNG
+    needs the whole pass (the depth pass is scaled by its range), so it is
+    rendered in memory and written as :func:`raycaster.write_image` does.
+
+    Returns
+    -------
+    Path
+        The path written.
+
+    Examples
+    --------
+    >>> from raycaster.render import render_to_file  # doctest: +SKIP
+    >>> render_to_file(raycaster.load_scene("scenes/lecture.toml"), "big.exr", 8192, 3072)  # doctest: +SKIP
+    """
+    from .film import AtomicOutput, StreamingEXR, output_format, write_image
+
+    if output_format(path) != "exr":
+        frame = render(scene, width, height, samples, threads, prepared=prepared, progress=progress, cancel=cancel)
+        return write_image(frame, path, exposure=exposure, pass_name=pass_name)
+    width = int(width or (prepared.width if prepared else scene.image.width))
+    height = int(height or (prepared.height if prepared else scene.image.height))
+    samples = int(samples or scene.image.samples)
+    if width < 1 or height < 1 or samples < 1:
+        raise SceneError(f"image: width, height and samples must be at least 1, got {width}, {height}, {samples}")
+    threads = int(threads or default_threads())
+    check_render_memory(width, height, samples, threads=threads, band_pixels=BAND_PIXELS, streaming=True)
+    if prepared is None or (prepared.width, prepared.height) != (width, height) or prepared.scene is not scene:
+        prepared = prepare(scene, width, height)
+    bands = _bands(width, height, samples)
+    cancel = cancel or threading.Event()
+    ctx = _context(prepared)
+    seed = scene.image.seed
+    metadata = frame_metadata(prepared, samples, threads, 0.0)
+    del metadata["raycaster:render_seconds"]
+
+    def work(i: int) -> Frame | None:
+        if cancel.is_set():
+            return None
+        row0, row1 = bands[i]
+        band = _empty_frame(row1 - row0, width)
+        _render_band(prepared, band, row0, row1, samples, seed, local=True, ctx=ctx)
+        return band
+
+    final = Path(path)
+    with AtomicOutput(final) as tmp, StreamingEXR(tmp, width, height, metadata, final=final) as out:
+
+        def finished(i: int, band: Frame) -> None:
+            out.write_rows(bands[i][0], band)
+            if progress:
+                progress(bands[i][1], height)
+
+        _run_in_order(len(bands), work, finished, threads, cancel, ahead=2 * threads)
+    return final
 
 
 @dataclass

@@ -1,0 +1,94 @@
+"""Compiled inner loops of the render path (numba), one loop per stage.
+
+numpy spends most of a render making and re-reading temporary arrays: each
+``a * b + c`` over half a million hit lanes is a full pass through memory. These
+kernels do each stage in one loop that keeps a lane's values in registers:
+
+- ``camera_rays``/``centre_rays``: the camera's rays through sample positions
+  or pixel centres, computed in float64 as
+  :meth:`raycaster.camera.Camera.generate_rays` does, then rounded once to the
+  float32 that Embree traces;
+- ``surface``: the surface record of the lanes that hit (what
+  :func:`raycaster.render.trace` returns), in float64;
+- ``shade``: the lecture's model (:func:`raycaster.shading.phong_model`),
+  per lane and light, in float64;
+- ``film``: the box filter of a band's samples into its pixels;
+- ``render_band``: the last three fused into one pass, for scenes with no
+  curved primitive parts to refine.
+
+The loops themselves are in :mod:`raycaster.kernels_numba`.
+
+They are optional. Without numba installed (or with ``RAYCASTER_NUMBA=0``)
+:func:`get` returns None and the renderer runs the numpy code that these loops
+transcribe; ``tests/test_performance_paths.py`` checks the two agree. numba is
+imported only when a render first needs it, and compiled kernels are cached on
+disk, so only the first render on a machine pays the compilation (a few seconds).
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+
+import numpy as np
+
+#: Light type codes in the packed light table (see :func:`pack_lights`).
+POINT, SPOT, DIRECTIONAL, AMBIENT = 0, 1, 2, 3
+_TYPE_CODE = {"point": POINT, "spot": SPOT, "directional": DIRECTIONAL, "ambient": AMBIENT}
+
+_lock = threading.Lock()
+_kernels = None
+_tried = False
+
+
+def enabled() -> bool:
+    """Whether the compiled path is wanted (``RAYCASTER_NUMBA=0`` turns it off)."""
+    return os.environ.get("RAYCASTER_NUMBA", "1").strip() not in ("0", "false", "no", "off")
+
+
+def get():
+    """The compiled kernels as a namespace, or None when numba is absent or disabled.
+
+    Compiling (or loading from the on-disk cache) happens on the first call, under
+    a lock, so that worker threads never race to compile.
+    """
+    global _kernels, _tried
+    if not enabled():
+        return None
+    if _tried:
+        return _kernels
+    with _lock:
+        if not _tried:
+            try:
+                from . import kernels_numba as _kernels
+            except ImportError:  # numba is not installed
+                _kernels = None
+            _tried = True
+    return _kernels
+
+
+def pack_lights(lights) -> tuple[np.ndarray, np.ndarray]:
+    """The lights as two tables the shading kernel can read.
+
+    Returns
+    -------
+    codes : (L,) int64
+        :data:`POINT`, :data:`SPOT`, :data:`DIRECTIONAL` or :data:`AMBIENT`.
+    table : (L, 19) float64
+        Per light: position (3), direction (3), ``I_d`` (3), ``I_s`` (3),
+        attenuation ``kc, kl, kq`` (3), ``cutoff_deg``, ``exponent``, ``penumbra_deg``,
+        and 1 if ``I_s`` is non-zero, else 0.
+    """
+    codes = np.array([_TYPE_CODE[light.type] for light in lights], np.int64)
+    table = np.zeros((len(lights), 19))
+    for i, light in enumerate(lights):
+        table[i, 0:3] = light.position
+        table[i, 3:6] = light.direction
+        table[i, 6:9] = light.diffuse
+        table[i, 9:12] = light.specular
+        table[i, 12:15] = light.attenuation
+        table[i, 15] = light.cutoff_deg
+        table[i, 16] = light.exponent
+        table[i, 17] = light.penumbra_deg
+        table[i, 18] = float(np.any(light.specular != 0))
+    return codes, table

@@ -1,0 +1,448 @@
+"""The compiled loops (numba); imported by :func:`raycaster.kernels.get` only.
+
+The maths lives in two per-lane functions, :func:`surface_lane` (the surface
+record of one hit) and :func:`shade_lane` (the lecture's model at one point).
+Every kernel is a loop around them, so the probe (:func:`raycaster.render.trace`
+then :func:`raycaster.render.shade_surface`, one lane at a time) and the fused
+render loop (:func:`render_band`) run the same code. Each function names the
+numpy code it transcribes; keep them in step (``tests/test_performance_paths.py``
+compares the two).
+
+No ``fastmath``: the loops must round as the numpy code does.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .kernels import AMBIENT, DIRECTIONAL, SPOT
+
+jit = njit(nogil=True, cache=True, error_model="numpy")
+inline = njit(nogil=True, cache=True, error_model="numpy", inline="always")
+
+
+@inline
+def _ray(perspective, basis, window, near, width, height, offset, row, col, origins, directions, i):
+    """One ray of :meth:`Camera.generate_rays` (``relative=True``) plus ``offset``, into float32 row ``i``."""
+    left, right, bottom, top = window[0], window[1], window[2], window[3]
+    x = left + (right - left) * (col / width)
+    y = top - (top - bottom) * (row / height)
+    if perspective:
+        dx = x * basis[0, 0] + y * basis[1, 0] - near * basis[2, 0]
+        dy = x * basis[0, 1] + y * basis[1, 1] - near * basis[2, 1]
+        dz = x * basis[0, 2] + y * basis[1, 2] - near * basis[2, 2]
+        length = math.sqrt(dx * dx + dy * dy + dz * dz)
+        directions[i, 0] = dx / length
+        directions[i, 1] = dy / length
+        directions[i, 2] = dz / length
+        origins[i, 0] = offset[0]
+        origins[i, 1] = offset[1]
+        origins[i, 2] = offset[2]
+    else:
+        origins[i, 0] = x * basis[0, 0] + y * basis[1, 0] + offset[0]
+        origins[i, 1] = x * basis[0, 1] + y * basis[1, 1] + offset[1]
+        origins[i, 2] = x * basis[0, 2] + y * basis[1, 2] + offset[2]
+        directions[i, 0] = -basis[2, 0]
+        directions[i, 1] = -basis[2, 1]
+        directions[i, 2] = -basis[2, 2]
+
+
+@jit
+def camera_rays(perspective, basis, window, near, width, height, offset, rows, cols, origins, directions):
+    """Rays through positions ``(rows, cols)`` (pixel units); ``basis`` rows are ``u, v, w``."""
+    for i in range(rows.shape[0]):
+        _ray(perspective, basis, window, near, width, height, offset, rows[i], cols[i], origins, directions, i)
+
+
+@jit
+def centre_rays(perspective, basis, window, near, width, height, offset, row0, row1, origins, directions):
+    """Rays through the pixel centres of rows ``row0 .. row1 - 1``, row-major."""
+    i = 0
+    for r in range(row0, row1):
+        for c in range(width):
+            _ray(perspective, basis, window, near, width, height, offset, r + 0.5, c + 0.5, origins, directions, i)
+            i += 1
+
+
+@inline
+def surface_lane(i, geom, prim, bu, bv, ng, tfar, origins, directions, offsets, corner_normals, flat):
+    """The surface record of hit ray ``i``: the numpy body of ``raycaster.render._surface_numpy``.
+
+    Returns ``g, t, point (3), shading normal (3), geometric normal (3), back``:
+    the global triangle index, and whether the normals were turned to face the viewer.
+    """
+    g = offsets[geom[i]] + prim[i]
+    dx, dy, dz = np.float64(directions[i, 0]), np.float64(directions[i, 1]), np.float64(directions[i, 2])
+    vx, vy, vz = -dx, -dy, -dz
+    # Unit geometric normal; a zero or non-finite one falls back to v.
+    gx, gy, gz = np.float64(ng[i, 0]), np.float64(ng[i, 1]), np.float64(ng[i, 2])
+    length = math.sqrt(gx * gx + gy * gy + gz * gz)
+    if length > 0.0 and math.isfinite(length):
+        inv = 1.0 / length
+        gx, gy, gz = gx * inv, gy * inv, gz * inv
+    else:
+        gx, gy, gz = vx, vy, vz
+    # Interpolate unconditionally and choose afterwards: a branch around the
+    # interpolation made this loop several times slower. A mesh without vertex
+    # normals passes a (1, 3, 3) placeholder and all-flat triangles.
+    c = g if g < corner_normals.shape[0] else 0
+    u = np.float64(bu[i])
+    v = np.float64(bv[i])
+    w0 = 1.0 - u - v
+    ix = w0 * np.float64(corner_normals[c, 0, 0]) + u * np.float64(corner_normals[c, 1, 0])
+    ix = ix + v * np.float64(corner_normals[c, 2, 0])
+    iy = w0 * np.float64(corner_normals[c, 0, 1]) + u * np.float64(corner_normals[c, 1, 1])
+    iy = iy + v * np.float64(corner_normals[c, 2, 1])
+    iz = w0 * np.float64(corner_normals[c, 0, 2]) + u * np.float64(corner_normals[c, 1, 2])
+    iz = iz + v * np.float64(corner_normals[c, 2, 2])
+    length = math.sqrt(ix * ix + iy * iy + iz * iz)
+    # A zero interpolated normal has no direction: keep the triangle's own.
+    if length > 0.0 and math.isfinite(length) and not flat[g]:
+        inv = 1.0 / length
+        sx, sy, sz = ix * inv, iy * inv, iz * inv
+    else:
+        sx, sy, sz = gx, gy, gz
+    # Two-sided surfaces: turn both normals to face the viewer.
+    back = gx * vx + gy * vy + gz * vz < 0.0
+    if back:
+        gx, gy, gz = -gx, -gy, -gz
+        sx, sy, sz = -sx, -sy, -sz
+    t = np.float64(tfar[i])
+    px = np.float64(origins[i, 0]) + t * dx
+    py = np.float64(origins[i, 1]) + t * dy
+    pz = np.float64(origins[i, 2]) + t * dz
+    return g, t, px, py, pz, sx, sy, sz, gx, gy, gz, back
+
+
+@inline
+def _spot(sx, sy, sz, table, j):
+    """:func:`raycaster.lights.spot_factor` of light ``j`` for the unit vector ``s`` towards it."""
+    cos_theta = -(sx * table[j, 3] + sy * table[j, 4] + sz * table[j, 5])
+    cos_theta = min(max(cos_theta, -1.0), 1.0)
+    theta_deg = math.degrees(math.acos(cos_theta))
+    cutoff, exponent, penumbra = table[j, 15], table[j, 16], table[j, 17]
+    spot = 1.0 if theta_deg <= cutoff else 0.0
+    if exponent != 0.0:
+        spot *= max(cos_theta, 0.0) ** exponent
+    if penumbra > 0.0:
+        ts = min(max((theta_deg - (cutoff - penumbra)) / penumbra, 0.0), 1.0)
+        spot *= 1.0 - ts * ts * (3.0 - 2.0 * ts)
+    # A zero s (light on the point) has no direction: no spot light there.
+    if sx == 0.0 and sy == 0.0 and sz == 0.0:
+        spot = 0.0
+    return spot
+
+
+@inline
+def shade_lane(px, py, pz, nx, ny, nz, vx, vy, vz, q, rho_a, rho_d, rho_s, alpha, shiny, total_ambient, codes, table):
+    """:func:`raycaster.shading.phong_model` at one point, for every light, in float64.
+
+    ``q`` is the material index; ``shiny[q]`` says whether its ``rho_s`` is non-zero.
+    Returns the ambient, diffuse and specular RGB (9 floats).
+    """
+    ar = rho_a[q, 0] * total_ambient[0]
+    ag = rho_a[q, 1] * total_ambient[1]
+    ab = rho_a[q, 2] * total_ambient[2]
+    a = alpha[q]
+    dr, dg, db = 0.0, 0.0, 0.0
+    sr, sg, sb = 0.0, 0.0, 0.0
+    for j in range(codes.shape[0]):
+        code = codes[j]
+        if code == AMBIENT:
+            continue
+        if code == DIRECTIONAL:
+            sx, sy, sz = -table[j, 3], -table[j, 4], -table[j, 5]
+            f = 1.0
+        else:
+            tx, ty, tz = table[j, 0] - px, table[j, 1] - py, table[j, 2] - pz
+            distance = math.sqrt(tx * tx + ty * ty + tz * tz)
+            if distance > 0.0:
+                inv = 1.0 / distance
+                sx, sy, sz = tx * inv, ty * inv, tz * inv
+            else:
+                sx, sy, sz = 0.0, 0.0, 0.0
+            # f = min(1, 1 / (kc + kl d + kq d^2)): 1 wherever the denominator is <= 1.
+            denom = table[j, 12] + distance * (table[j, 13] + table[j, 14] * distance)
+            f = 1.0 / denom if denom > 1.0 else 1.0
+        spot = _spot(sx, sy, sz, table, j) if code == SPOT else 1.0
+        n_dot_s = sx * nx + sy * ny + sz * nz
+        lambert = max(n_dot_s, 0.0)
+        # r = 2 (n.s) n - s: the mirror direction of s about n.
+        rx = 2.0 * n_dot_s * nx - sx
+        ry = 2.0 * n_dot_s * ny - sy
+        rz = 2.0 * n_dot_s * nz - sz
+        r_dot_v = rx * vx + ry * vy + rz * vz
+        phong = min(max(r_dot_v, 0.0), 1.0) if n_dot_s > 0.0 else 0.0
+        scale = f * spot
+        kd = scale * lambert
+        dr += kd * (table[j, 6] * rho_d[q, 0])
+        dg += kd * (table[j, 7] * rho_d[q, 1])
+        db += kd * (table[j, 8] * rho_d[q, 2])
+        # The pow is the dearest step: skip it where the term is 0 anyway (no
+        # highlight, or a black I_s rho_s), which adds exactly nothing.
+        if phong > 0.0 and shiny[q] and table[j, 18] != 0.0:
+            ks = scale * phong**a
+            sr += ks * (table[j, 9] * rho_s[q, 0])
+            sg += ks * (table[j, 10] * rho_s[q, 1])
+            sb += ks * (table[j, 11] * rho_s[q, 2])
+    return ar, ag, ab, dr, dg, db, sr, sg, sb
+
+
+@jit
+def surface(geom, prim, bu, bv, ng, tfar, origins, directions, offsets, corner_normals, flat, curved, material):
+    """:func:`surface_lane` over the lanes that hit; the arrays of ``raycaster.render._surface_numpy``."""
+    n = geom.shape[0]
+    m = 0
+    for i in range(n):
+        if geom[i] >= 0:
+            m += 1
+    lanes = np.empty(m, np.int64)
+    t = np.empty(m)
+    point = np.empty((m, 3))
+    normal = np.empty((m, 3))
+    gnormal = np.empty((m, 3))
+    obj = np.empty(m, np.int64)
+    tri = np.empty(m, np.int64)
+    mat = np.empty(m, np.int32)
+    back = np.empty(m, np.bool_)
+    refine = np.empty(m, np.bool_)
+    k = 0
+    for i in range(n):
+        if geom[i] < 0:
+            continue
+        g, ti, px, py, pz, sx, sy, sz, gx, gy, gz, b = surface_lane(
+            i, geom, prim, bu, bv, ng, tfar, origins, directions, offsets, corner_normals, flat
+        )
+        lanes[k] = i
+        t[k] = ti
+        point[k, 0], point[k, 1], point[k, 2] = px, py, pz
+        normal[k, 0], normal[k, 1], normal[k, 2] = sx, sy, sz
+        gnormal[k, 0], gnormal[k, 1], gnormal[k, 2] = gx, gy, gz
+        obj[k] = geom[i]
+        tri[k] = prim[i]
+        mat[k] = material[g]
+        back[k] = b
+        refine[k] = curved[g]
+        k += 1
+    return lanes, t, point, normal, gnormal, obj, tri, mat, back, refine
+
+
+@jit
+def shade(point, normal, lanes, directions, mat, rho_a, rho_d, rho_s, alpha, shiny, total_ambient, codes, table):
+    """:func:`shade_lane` over the lanes of a surface record; ``v = -directions[lanes]``."""
+    m = point.shape[0]
+    ambient = np.empty((m, 3))
+    diffuse = np.empty((m, 3))
+    specular = np.empty((m, 3))
+    for k in range(m):
+        i = lanes[k]
+        ar, ag, ab, dr, dg, db, sr, sg, sb = shade_lane(
+            point[k, 0], point[k, 1], point[k, 2], normal[k, 0], normal[k, 1], normal[k, 2],
+            -np.float64(directions[i, 0]), -np.float64(directions[i, 1]), -np.float64(directions[i, 2]),
+            mat[k], rho_a, rho_d, rho_s, alpha, shiny, total_ambient, codes, table,
+        )  # fmt: skip
+        ambient[k, 0], ambient[k, 1], ambient[k, 2] = ar, ag, ab
+        diffuse[k, 0], diffuse[k, 1], diffuse[k, 2] = dr, dg, db
+        specular[k, 0], specular[k, 1], specular[k, 2] = sr, sg, sb
+    return ambient, diffuse, specular
+
+
+@inline
+def _write_pixel(
+    pix, samples, hits, acc, nx, ny, nz, depth, background,
+    color_out, alpha_out, depth_out, normal_out, ambient_out, diffuse_out, specular_out,
+):  # fmt: skip
+    # Means over the samples; x / 1 is x, so one sample skips the divisions.
+    coverage = hits / samples if samples > 1 else np.float64(hits)
+    alpha_out[pix] = coverage
+    depth_out[pix] = depth
+    for c in range(3):
+        amb, dif, spe = acc[c], acc[3 + c], acc[6 + c]
+        if samples > 1:
+            amb, dif, spe = amb / samples, dif / samples, spe / samples
+        ambient_out[pix, c] = amb
+        diffuse_out[pix, c] = dif
+        specular_out[pix, c] = spe
+        color_out[pix, c] = amb + dif + spe + (1.0 - coverage) * background[c]
+    length = math.sqrt(nx * nx + ny * ny + nz * nz)
+    if length > 0.0 and math.isfinite(length):
+        inv = 1.0 / length
+        normal_out[pix, 0], normal_out[pix, 1], normal_out[pix, 2] = nx * inv, ny * inv, nz * inv
+    else:
+        normal_out[pix, 0], normal_out[pix, 1], normal_out[pix, 2] = 0.0, 0.0, 0.0
+
+
+@jit
+def film(
+    samples, lanes, point, normal, ambient, diffuse, specular, eye, w, background,
+    color_out, alpha_out, depth_out, normal_out, ambient_out, diffuse_out, specular_out,
+):  # fmt: skip
+    """Box-filter ``samples`` consecutive rays per pixel into float32 pass buffers.
+
+    The tail of ``raycaster.render._film_numpy``: means of the three passes over
+    all samples (misses count 0), coverage, the nearest depth ``(eye - p) . w``
+    and the normalised sum of the hit normals. Outputs are (count, 3) or (count,).
+    """
+    count = alpha_out.shape[0]
+    acc = np.zeros(9)
+    k = 0
+    m = lanes.shape[0]
+    for pix in range(count):
+        acc[:] = 0.0
+        hits = 0
+        nx, ny, nz = 0.0, 0.0, 0.0
+        depth = np.inf
+        end = (pix + 1) * samples
+        while k < m and lanes[k] < end:
+            hits += 1
+            for c in range(3):
+                acc[c] += ambient[k, c]
+                acc[3 + c] += diffuse[k, c]
+                acc[6 + c] += specular[k, c]
+            nx += normal[k, 0]
+            ny += normal[k, 1]
+            nz += normal[k, 2]
+            z = (eye[0] - point[k, 0]) * w[0] + (eye[1] - point[k, 1]) * w[1] + (eye[2] - point[k, 2]) * w[2]
+            depth = min(depth, z)
+            k += 1
+        _write_pixel(
+            pix, samples, hits, acc, nx, ny, nz, depth, background,
+            color_out, alpha_out, depth_out, normal_out, ambient_out, diffuse_out, specular_out,
+        )  # fmt: skip
+
+
+@jit
+def render_band(
+    samples, geom, prim, bu, bv, ng, tfar, origins, directions,
+    offsets, corner_normals, flat, material, rho_a, rho_d, rho_s, alpha, shiny, total_ambient, codes, table,
+    eye, w, background,
+    color_out, alpha_out, depth_out, normal_out, ambient_out, diffuse_out, specular_out,
+):  # fmt: skip
+    """:func:`surface`, :func:`shade` and :func:`film` fused: one pass over a band's rays.
+
+    For scenes with no curved primitive parts (whose hits must be refined first).
+    The per-lane maths is :func:`surface_lane` and :func:`shade_lane` written out
+    in place: numba's inlining of the two, with their tuples and light loop, made
+    this loop two to three times slower. ``tests/test_performance_paths.py``
+    checks it against them (and the numpy code) lane for lane.
+    """
+    count = alpha_out.shape[0]
+    n_lights = codes.shape[0]
+    has_corners = corner_normals.shape[0] > 0
+    for pix in range(count):
+        hits = 0
+        a0, a1, a2, d0, d1, d2, s0, s1, s2 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        n0, n1, n2 = 0.0, 0.0, 0.0
+        depth = np.inf
+        for i in range(pix * samples, (pix + 1) * samples):
+            if geom[i] < 0:
+                continue
+            hits += 1
+            # --- surface_lane ---
+            g = offsets[geom[i]] + prim[i]
+            dx, dy, dz = np.float64(directions[i, 0]), np.float64(directions[i, 1]), np.float64(directions[i, 2])
+            vx, vy, vz = -dx, -dy, -dz
+            gx, gy, gz = np.float64(ng[i, 0]), np.float64(ng[i, 1]), np.float64(ng[i, 2])
+            length = math.sqrt(gx * gx + gy * gy + gz * gz)
+            if length > 0.0 and math.isfinite(length):
+                inv = 1.0 / length
+                gx, gy, gz = gx * inv, gy * inv, gz * inv
+            else:
+                gx, gy, gz = vx, vy, vz
+            c = g if has_corners else 0
+            u = np.float64(bu[i])
+            v = np.float64(bv[i])
+            w0 = 1.0 - u - v
+            ix = w0 * np.float64(corner_normals[c, 0, 0]) + u * np.float64(corner_normals[c, 1, 0])
+            ix = ix + v * np.float64(corner_normals[c, 2, 0])
+            iy = w0 * np.float64(corner_normals[c, 0, 1]) + u * np.float64(corner_normals[c, 1, 1])
+            iy = iy + v * np.float64(corner_normals[c, 2, 1])
+            iz = w0 * np.float64(corner_normals[c, 0, 2]) + u * np.float64(corner_normals[c, 1, 2])
+            iz = iz + v * np.float64(corner_normals[c, 2, 2])
+            length = math.sqrt(ix * ix + iy * iy + iz * iz)
+            if has_corners and length > 0.0 and math.isfinite(length) and not flat[g]:
+                inv = 1.0 / length
+                nx, ny, nz = ix * inv, iy * inv, iz * inv
+            else:
+                nx, ny, nz = gx, gy, gz
+            if gx * vx + gy * vy + gz * vz < 0.0:
+                nx, ny, nz = -nx, -ny, -nz
+            t = np.float64(tfar[i])
+            px = np.float64(origins[i, 0]) + t * dx
+            py = np.float64(origins[i, 1]) + t * dy
+            pz = np.float64(origins[i, 2]) + t * dz
+            # --- shade_lane ---
+            q = material[g]
+            a0 += rho_a[q, 0] * total_ambient[0]
+            a1 += rho_a[q, 1] * total_ambient[1]
+            a2 += rho_a[q, 2] * total_ambient[2]
+            dr, dg, db, sr, sg, sb = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+            for j in range(n_lights):
+                code = codes[j]
+                if code == AMBIENT:
+                    continue
+                if code == DIRECTIONAL:
+                    sx, sy, sz = -table[j, 3], -table[j, 4], -table[j, 5]
+                    f = 1.0
+                else:
+                    tx, ty, tz = table[j, 0] - px, table[j, 1] - py, table[j, 2] - pz
+                    distance = math.sqrt(tx * tx + ty * ty + tz * tz)
+                    if distance > 0.0:
+                        inv = 1.0 / distance
+                        sx, sy, sz = tx * inv, ty * inv, tz * inv
+                    else:
+                        sx, sy, sz = 0.0, 0.0, 0.0
+                    denom = table[j, 12] + distance * (table[j, 13] + table[j, 14] * distance)
+                    f = 1.0 / denom if denom > 1.0 else 1.0
+                if code == SPOT:
+                    f *= _spot(sx, sy, sz, table, j)
+                n_dot_s = sx * nx + sy * ny + sz * nz
+                kd = f * max(n_dot_s, 0.0)
+                dr += kd * (table[j, 6] * rho_d[q, 0])
+                dg += kd * (table[j, 7] * rho_d[q, 1])
+                db += kd * (table[j, 8] * rho_d[q, 2])
+                if n_dot_s > 0.0 and shiny[q] and table[j, 18] != 0.0:
+                    r_dot_v = (2.0 * n_dot_s * nx - sx) * vx + (2.0 * n_dot_s * ny - sy) * vy
+                    r_dot_v = r_dot_v + (2.0 * n_dot_s * nz - sz) * vz
+                    phong = min(max(r_dot_v, 0.0), 1.0)
+                    if phong > 0.0:
+                        ks = f * phong ** alpha[q]
+                        sr += ks * (table[j, 9] * rho_s[q, 0])
+                        sg += ks * (table[j, 10] * rho_s[q, 1])
+                        sb += ks * (table[j, 11] * rho_s[q, 2])
+            d0 += dr
+            d1 += dg
+            d2 += db
+            s0 += sr
+            s1 += sg
+            s2 += sb
+            n0 += nx
+            n1 += ny
+            n2 += nz
+            depth = min(depth, (eye[0] - px) * w[0] + (eye[1] - py) * w[1] + (eye[2] - pz) * w[2])
+        # --- film ---
+        if samples > 1:
+            coverage = hits / samples
+            a0, a1, a2 = a0 / samples, a1 / samples, a2 / samples
+            d0, d1, d2 = d0 / samples, d1 / samples, d2 / samples
+            s0, s1, s2 = s0 / samples, s1 / samples, s2 / samples
+        else:
+            coverage = np.float64(hits)
+        alpha_out[pix] = coverage
+        depth_out[pix] = depth
+        miss = 1.0 - coverage
+        ambient_out[pix, 0], ambient_out[pix, 1], ambient_out[pix, 2] = a0, a1, a2
+        diffuse_out[pix, 0], diffuse_out[pix, 1], diffuse_out[pix, 2] = d0, d1, d2
+        specular_out[pix, 0], specular_out[pix, 1], specular_out[pix, 2] = s0, s1, s2
+        color_out[pix, 0] = a0 + d0 + s0 + miss * background[0]
+        color_out[pix, 1] = a1 + d1 + s1 + miss * background[1]
+        color_out[pix, 2] = a2 + d2 + s2 + miss * background[2]
+        length = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        if length > 0.0 and math.isfinite(length):
+            inv = 1.0 / length
+            normal_out[pix, 0], normal_out[pix, 1], normal_out[pix, 2] = n0 * inv, n1 * inv, n2 * inv
+        else:
+            normal_out[pix, 0], normal_out[pix, 1], normal_out[pix, 2] = 0.0, 0.0, 0.0
