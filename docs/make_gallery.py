@@ -1,0 +1,143 @@
+"""Regenerate docs/gallery.md and docs/gallery/*.png: every scene in scenes/, and the lecture's panels.
+
+Run from anywhere::
+
+    python docs/make_gallery.py
+
+Each image is made by running the ``raycaster render`` command printed under it
+(in this process, through :func:`raycaster.cli.main`), and the time given is that
+command's wall-clock time: loading, rendering and writing the PNG. A small render
+first warms up anything compiled on first use, so it is not billed to the first
+scene. Images are at most :data:`MAX_WIDTH` pixels wide so the whole run stays
+well under a minute.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+DOCS = ROOT / "docs"
+OUT = DOCS / "gallery"
+SCENES = ROOT / "scenes"
+SCENE_SUFFIXES = (".toml", ".gltf", ".glb")
+MAX_WIDTH = 480
+
+sys.path.insert(0, str(ROOT))
+
+from raycaster import cli  # noqa: E402
+from raycaster.parser import load_scene  # noqa: E402
+
+
+def size_args(scene_path: Path) -> list[str]:
+    """``--width/--height`` that shrink a scene wider than MAX_WIDTH, keeping its shape."""
+    scene = load_scene(scene_path)
+    w, h = scene.image.width, scene.image.height
+    if w <= MAX_WIDTH:
+        return []
+    return ["--width", str(MAX_WIDTH), "--height", str(max(1, round(h * MAX_WIDTH / w)))]
+
+
+def describe(scene_path: Path) -> str:
+    """The scene's leading comment (TOML), or what the glTF says about itself."""
+    if scene_path.suffix == ".toml":
+        lines = []
+        for line in scene_path.read_text().splitlines():
+            if not line.startswith("#"):
+                break
+            lines.append(line.lstrip("# ").rstrip())
+        return " ".join(x for x in lines if x)
+    doc = json.loads(scene_path.read_text())
+    gen = doc.get("asset", {}).get("generator", "")
+    return f"A glTF 2.0 scene with its own camera and lights{f' (written by {gen})' if gen else ''}."
+
+
+def render(args: list[str]) -> float:
+    """Run ``raycaster render ARGS``; its wall-clock seconds."""
+    start = time.perf_counter()
+    with contextlib.redirect_stderr(io.StringIO()) as err:
+        status = cli.main(["render", *args, "-q"])
+    seconds = time.perf_counter() - start
+    if status != 0:
+        raise SystemExit(f"raycaster render {' '.join(args)} failed ({status}): {err.getvalue().strip()}")
+    return seconds
+
+
+def entry(title: str, scene: Path, png: str, extra: list[str], note: str = "") -> str:
+    rel_scene = scene.relative_to(ROOT).as_posix()
+    args = [rel_scene, "-o", f"docs/gallery/{png}", *extra]
+    cwd = os.getcwd()
+    os.chdir(ROOT)  # the command, as printed, runs from the repository root
+    try:
+        seconds = render(args)
+    finally:
+        os.chdir(cwd)
+    print(f"{png}: {seconds:.2f} s", file=sys.stderr)
+    command = " ".join(["raycaster", "render", *args])
+    text = f"### {title}\n\n"
+    if note:
+        text += f"{note}\n\n"
+    text += f"![{title}](gallery/{png})\n\n`{command}`  \n{seconds:.2f} s\n"
+    return text
+
+
+def main() -> None:
+    OUT.mkdir(exist_ok=True)
+    for old in OUT.glob("*.png"):
+        old.unlink()
+    render([str(SCENES / "lecture.toml"), "-o", str(OUT / "warmup.png"), "--width", "32", "--height", "12"])
+    (OUT / "warmup.png").unlink()
+
+    lecture, passes = SCENES / "lecture.toml", SCENES / "lecture-passes.toml"
+    sections = [
+        "## The lecture's examples\n",
+        entry(
+            "Diffuse; diffuse + specular, alpha = 5; diffuse + specular, alpha = 50",
+            lecture,
+            "lecture-figure1.png",
+            [],
+            "The lecture's first *Example of the Local Illumination Model*: left, "
+            "`rho_s = 0`; middle and right, `rho_s = 0.6` with `alpha = 5` and `alpha = 50`.",
+        ),
+        entry("The same, diffuse term alone", lecture, "lecture-figure1-diffuse.png", ["--pass", "diffuse"]),
+        entry("The same, specular term alone", lecture, "lecture-figure1-specular.png", ["--pass", "specular"]),
+        "The lecture's second example, one object and each term of "
+        "`I = I_a rho_a + I_d rho_d lambert + I_s rho_s phong^alpha` alone:\n",
+    ]
+    for name, label in [
+        ("diffuse", "Diffuse: `I_d rho_d max(0, s.n)`"),
+        ("specular", "Specular: `I_s rho_s max(0, r.v)^alpha`"),
+        ("ambient", "Ambient: `I_a rho_a`"),
+        ("beauty", "Combination of the three"),
+    ]:
+        extra = [] if name == "beauty" else ["--pass", name]
+        sections.append(entry(label, passes, f"lecture-figure2-{name}.png", extra))
+    for name, label in [("normal", "Normals, as 0.5 n + 0.5"), ("depth", "Depth, near white to far grey")]:
+        sections.append(entry(label, passes, f"lecture-figure2-{name}.png", ["--pass", name]))
+
+    sections.append("## Every scene in `scenes/`\n")
+    for scene in sorted(p for p in SCENES.iterdir() if p.suffix in SCENE_SUFFIXES):
+        sections.append(entry(scene.name, scene, f"{scene.stem}.png", size_args(scene), describe(scene)))
+
+    machine = f"{platform.system()} {platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}"
+    header = (
+        "# Gallery\n\n"
+        "Every scene in `scenes/`, and the panels of the lecture's two examples, rendered\n"
+        "by `python docs/make_gallery.py`, which rewrites this page and `docs/gallery/`.\n"
+        "Under each image: the command that made it (run from the repository root) and its\n"
+        f"wall-clock time (load, render, write; default threads) on {machine}.\n"
+        "Scenes wider than 480 pixels are rendered at 480 wide.\n"
+    )
+    (DOCS / "gallery.md").write_text(header + "\n" + "\n".join(sections))
+    print(f"wrote {DOCS / 'gallery.md'} and {len(list(OUT.glob('*.png')))} images", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
