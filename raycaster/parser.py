@@ -354,7 +354,7 @@ def _check_reach(t: _Table, shape, transform: np.ndarray) -> None:
         reach = float(np.linalg.norm(world_center)) + float(radius) * max_scale(transform)
     if not reach <= MAX_MAGNITUDE:
         raise t.src.error(
-            t.where,
+            f"{t.path('file')}: {shape.path}" if isinstance(shape, Mesh) else t.where,
             f"reaches {reach:.3g} from the origin; a scene must lie within {_num(MAX_MAGNITUDE)} of it "
             "(Embree traces in float32)",
         )
