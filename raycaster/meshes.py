@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import SceneError
+from .meshcheck import check_mesh_file
 from .shapes import FLAT, TriangleSet
 from .transform import transform_normals, transform_points
 
@@ -169,10 +170,13 @@ def load_mesh(path: Path, *, normals: str = "auto", where: str = "mesh") -> Tria
     """
     path = Path(path)
     label = f"{where}: {path}"
+    check_mesh_file(path, where)  # counts, indices, truncation: before trimesh guesses
     if not path.is_file():
         raise SceneError(f"{where}: mesh file {path} does not exist")
     if path.suffix.lower() not in MESH_SUFFIXES:
-        raise SceneError(f"{where}: {path.suffix or 'no suffix'} is not a mesh format ({', '.join(MESH_SUFFIXES)})")
+        raise SceneError(
+            f"{where}: {path}: {path.suffix or 'no suffix'} is not a mesh format ({', '.join(MESH_SUFFIXES)})"
+        )
     if path.suffix.lower() in (".gltf", ".glb"):
         from .gltf import load_gltf_mesh
 
