@@ -131,7 +131,7 @@ class _Progress:
 
 def _render(args: argparse.Namespace) -> int:
     from .film import output_format, write_image
-    from .render import default_threads, render
+    from .render import default_threads, render, render_to_file
 
     scene_path = Path(args.scene)
     out = Path(args.output) if args.output else Path.cwd() / f"{scene_path.stem}.exr"
@@ -148,11 +148,16 @@ def _render(args: argparse.Namespace) -> int:
     progress = _Progress(height, args.quiet)
     start = time.perf_counter()
     try:
-        frame = render(scene, width, height, samples, threads, progress=progress)
+        if output_format(out) == "exr":
+            # Bands stream into the file as they finish: no whole frame in memory.
+            render_to_file(scene, out, width, height, samples, threads, progress=progress)
+        else:
+            frame = render(scene, width, height, samples, threads, progress=progress)
     finally:
         progress.close()
     seconds = time.perf_counter() - start
-    write_image(frame, out, exposure=args.exposure, pass_name=args.pass_name)
+    if output_format(out) != "exr":
+        write_image(frame, out, exposure=args.exposure, pass_name=args.pass_name)
     if not args.quiet:
         rays = width * height * samples
         print(

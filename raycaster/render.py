@@ -148,7 +148,8 @@ def prepare(
         world_v = transform_points(obj.transform, tris.vertices)
         world_n = transform_normals(obj.transform, tris.normals)
         geometries.append(((world_v - origin).astype(np.float32), tris.faces))
-        corner_normals.append(world_n[tris.faces].astype(np.float32))
+        # float32 before the (F, 3, 3) gather: a float64 gather of 5M triangles is 360 MB.
+        corner_normals.append(world_n.astype(np.float32)[tris.faces])
         f = tris.faces.shape[0]
         mode_flat = obj.normals == "flat" or tris.flat
         flat.append(np.full(f, mode_flat))
@@ -175,7 +176,11 @@ def prepare(
         inverse.append(np.linalg.inv(obj.transform))
 
     def cat(parts, shape, dtype):
-        return np.concatenate(parts).astype(dtype) if parts else np.zeros(shape, dtype)
+        # One object (the common large-mesh case) needs no copy at all.
+        if not parts:
+            return np.zeros(shape, dtype)
+        whole = parts[0] if len(parts) == 1 else np.concatenate(parts)
+        return np.ascontiguousarray(whole, dtype)
 
     if not materials:
         materials = [Material()]
@@ -526,10 +531,21 @@ def _render_band(
 ) -> None:
     """Render rows ``row0 .. row1 - 1`` into ``frame`` (or, with ``local``, into all of a band-sized frame)."""
     ctx = ctx or _context(prep)
-    kern = ctx.kern
-    count = (row1 - row0) * prep.width
     origins, directions = _band_rays(prep, row0, row1, samples, seed, ctx)
     out = _band_views(frame, 0, row1 - row0) if local else _band_views(frame, row0, row1)
+    _shade_rays(prep, ctx, origins, directions, samples, out)
+
+
+def _shade_rays(prep: PreparedScene, ctx: _BandContext, origins, directions, samples: int, out: Frame) -> None:
+    """Trace, shade and box-filter float32 rays into the (pixels, ...) passes ``out``.
+
+    Scenes with curved primitive parts, and every scene without numba, go through
+    :func:`trace` and :func:`shade_surface`, the functions :func:`shade_ray`
+    calls. Other scenes take the fused loop ``kernels_numba.render_band``, which
+    ``tests/test_performance_paths.py`` holds to the same answers.
+    """
+    kern = ctx.kern
+    count = out.alpha.shape[0]
     eye, w, background = ctx.offset, ctx.basis[2], prep.scene.image.background
     if ctx.fused:
         hits = prep.accel.run(origins, directions)

@@ -1,0 +1,195 @@
+"""The fast paths give the answers of the plain ones.
+
+Each optimisation of the render path is checked against the code it replaces:
+the compiled kernels (raycaster.kernels_numba) against the numpy code they
+transcribe, the fused band loop against trace + shade_surface + film, the
+streamed EXR against the in-memory one, a reused PreparedScene against a fresh
+one. Tolerances: the kernels compute in float64 like the numpy code, so passes
+(float32 in the Frame) agree to float32 rounding, 1e-6 here.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+
+import numpy as np
+import pytest
+from conftest import SCENES
+
+import raycaster
+from raycaster import kernels
+
+render_module = sys.modules["raycaster.render"]
+
+PASSES = ("color", "alpha", "depth", "normal", "ambient", "diffuse", "specular")
+#: Scenes that cover every light type, both cameras, curved primitives (refined,
+#: unfused path) and a mesh (fused path).
+SCENE_NAMES = ["lecture", "mesh", "spotlight", "colored-lights", "directional", "orthographic", "spot-penumbra"]
+needs_numba = pytest.mark.skipif(kernels.get() is None, reason="numba is not installed (or RAYCASTER_NUMBA=0)")
+
+
+def load(name: str):
+    path = SCENES / f"{name}.toml"
+    if not path.is_file():
+        pytest.skip(f"{path} is absent")
+    return raycaster.load_scene(path)
+
+
+def assert_frames_close(a, b, atol=1e-6):
+    for name in PASSES:
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.shape == y.shape, name
+        finite = np.isfinite(x)
+        np.testing.assert_array_equal(finite, np.isfinite(y), err_msg=name)
+        np.testing.assert_allclose(x[finite], y[finite], atol=atol, rtol=1e-6, err_msg=name)
+
+
+@needs_numba
+@pytest.mark.parametrize("samples", [1, 4])
+@pytest.mark.parametrize("name", SCENE_NAMES)
+def test_compiled_kernels_match_numpy(name, samples, monkeypatch):
+    scene = load(name)
+    fast = raycaster.render(scene, 96, 64, samples, threads=2)
+    monkeypatch.setenv("RAYCASTER_NUMBA", "0")
+    assert kernels.get() is None
+    plain = raycaster.render(scene, 96, 64, samples, threads=2)
+    assert_frames_close(fast, plain)
+
+
+@needs_numba
+@pytest.mark.parametrize("samples", [1, 3])
+@pytest.mark.parametrize("name", ["mesh", "spotlight", "orthographic", "colored-lights"])
+def test_fused_band_loop_matches_trace_and_shade_surface(name, samples):
+    scene = load(name)
+    prep = raycaster.prepare(scene, 80, 60)
+    if prep.any_curved:
+        # Primitive scenes with curved parts always take the unfused path; test
+        # the fused loop on their triangles by switching refinement off.
+        prep.curved[:] = False
+        prep._any_curved = None
+    assert render_module._context(prep).fused
+    fused = raycaster.render(scene, 80, 60, samples, 1, prepared=prep)
+    prep._any_curved = True  # force trace + shade_surface + film on the same triangles
+    assert not render_module._context(prep).fused
+    unfused = raycaster.render(scene, 80, 60, samples, 1, prepared=prep)
+    assert_frames_close(fused, unfused)
+
+
+@needs_numba
+def test_surface_and_shade_kernels_match_numpy_lane_for_lane(monkeypatch):
+    scene = load("spotlight")
+    prep = raycaster.prepare(scene, 64, 48)
+    rows, cols = np.divmod(np.arange(64 * 48), 64)
+    o, d = scene.camera.generate_rays(rows + 0.5, cols + 0.5, 64, 48, relative=True)
+    fast = render_module.trace(prep, o, d)
+    fast_terms = render_module.shade_surface(prep, fast, d)[:3]
+    monkeypatch.setenv("RAYCASTER_NUMBA", "0")
+    plain = render_module.trace(prep, o, d)
+    plain_terms = render_module.shade_surface(prep, plain, d)[:3]
+    np.testing.assert_array_equal(fast.lanes, plain.lanes)
+    assert fast.lanes.size > 100
+    for field in ("t", "point", "normal", "geometric_normal"):
+        np.testing.assert_allclose(getattr(fast, field), getattr(plain, field), atol=1e-12, err_msg=field)
+    for field in ("obj", "triangle", "material"):
+        np.testing.assert_array_equal(getattr(fast, field), getattr(plain, field), err_msg=field)
+    for a, b in zip(fast_terms, plain_terms, strict=True):
+        np.testing.assert_allclose(a, b, atol=1e-12)
+
+
+def test_float32_rays_are_the_float64_camera_rays_rounded():
+    scene = load("lecture")
+    prep = raycaster.prepare(scene, 50, 20)
+    ctx = render_module._context(prep)
+    o32, d32 = render_module._band_rays(prep, 3, 9, 1, 0, ctx)
+    rows, cols = render_module.pixel_samples(3, 9, 50, 1, 0)
+    o, d = scene.camera.generate_rays(rows, cols, 50, 20, relative=True)
+    assert o32.dtype == d32.dtype == np.float32
+    np.testing.assert_array_equal(d32, d.astype(np.float32))
+    np.testing.assert_array_equal(o32, o.astype(np.float32))
+
+
+@pytest.mark.parametrize("name", ["mesh", "lecture"])
+def test_shade_ray_matches_the_rendered_pixel(name):
+    scene = load(name)
+    w, h = 64, 40
+    prep = raycaster.prepare(scene, w, h)
+    frame = raycaster.render(scene, w, h, 1, 2, prepared=prep)
+    checked = 0
+    for row, col in [(h // 2, w // 2), (h // 3, w // 4), (2 * h // 3, 3 * w // 5), (1, 1)]:
+        o, d = scene.camera.pixel_ray(row, col, w, h)
+        hit = raycaster.shade_ray(scene, o, d, prepared=prep)
+        if hit.hit:
+            checked += 1
+            np.testing.assert_allclose(hit.color, frame.color[row, col], atol=2e-5)
+            np.testing.assert_allclose(hit.diffuse, frame.diffuse[row, col], atol=2e-5)
+        else:
+            assert frame.alpha[row, col] == 0
+    assert checked
+
+
+def test_threads_do_not_change_a_bit():
+    scene = load("mesh")
+    one = raycaster.render(scene, 90, 70, 2, threads=1)
+    two = raycaster.render(scene, 90, 70, 2, threads=2)
+    for name in PASSES:
+        np.testing.assert_array_equal(getattr(one, name), getattr(two, name))
+
+
+def test_reused_prepared_scene_skips_prepare_and_gives_the_same_frame(monkeypatch):
+    scene = load("mesh")
+    prep = raycaster.prepare(scene, 72, 48)
+    first = raycaster.render(scene, 72, 48, 1, 2, prepared=prep)
+
+    def no_prepare(*args, **kwargs):
+        raise AssertionError("prepare() ran again")
+
+    monkeypatch.setattr(render_module, "prepare", no_prepare)
+    again = raycaster.render(scene, 72, 48, 1, 2, prepared=prep)
+    for name in PASSES:
+        np.testing.assert_array_equal(getattr(first, name), getattr(again, name))
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_streamed_exr_equals_in_memory_exr(tmp_path, threads, monkeypatch):
+    import OpenImageIO as oiio
+
+    # Small bands so that the stream really is many bands.
+    monkeypatch.setattr(render_module, "BAND_PIXELS", 300)
+    scene = load("lecture")
+    streamed = render_module.render_to_file(scene, tmp_path / "s.exr", 100, 37, 1, threads)
+    frame = raycaster.render(scene, 100, 37, 1, threads)
+    raycaster.write_image(frame, tmp_path / "m.exr")
+    a, b = oiio.ImageInput.open(str(streamed)), oiio.ImageInput.open(str(tmp_path / "m.exr"))
+    try:
+        assert a.spec().channelnames == b.spec().channelnames
+        assert a.spec().getattribute("worldtocamera") == b.spec().getattribute("worldtocamera")
+        np.testing.assert_array_equal(a.read_image(oiio.FLOAT), b.read_image(oiio.FLOAT))
+    finally:
+        a.close()
+        b.close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.exr", "s.exr"]
+
+
+def test_cancelled_stream_leaves_no_file(tmp_path, monkeypatch):
+    monkeypatch.setattr(render_module, "BAND_PIXELS", 200)
+    scene = load("lecture")
+    cancel = threading.Event()
+
+    def progress(done, total):
+        cancel.set()  # as the CLI's Ctrl-C handler would, after the first band
+
+    with pytest.raises(KeyboardInterrupt):
+        render_module.render_to_file(scene, tmp_path / "x.exr", 80, 40, 1, 2, progress=progress, cancel=cancel)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_png_through_render_to_file_equals_write_image(tmp_path):
+    import OpenImageIO as oiio
+
+    scene = load("lecture")
+    render_module.render_to_file(scene, tmp_path / "a.png", 60, 30, 1, 1)
+    raycaster.write_image(raycaster.render(scene, 60, 30, 1, 1), tmp_path / "b.png")
+    a = oiio.ImageBuf(str(tmp_path / "a.png")).get_pixels(oiio.UINT8)
+    b = oiio.ImageBuf(str(tmp_path / "b.png")).get_pixels(oiio.UINT8)
+    np.testing.assert_array_equal(a, b)
