@@ -66,6 +66,10 @@ DEFAULT_VIEW_DIRECTION = (0.5, 0.5, 1.0)
 HEADLIGHT_INTENSITY = 1.0
 HEADLIGHT_AMBIENT = 0.1
 
+#: The most components an accessor without a ``bufferView`` (all zeros, perhaps
+#: with sparse values) may have.
+MAX_ZERO_FILLED = 2**26
+
 #: Extensions that change geometry in a way this reader cannot follow.
 UNSUPPORTED_REQUIRED = ("KHR_draco_mesh_compression", "EXT_meshopt_compression", "EXT_mesh_gpu_instancing")
 
@@ -81,6 +85,22 @@ _COMPONENTS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 
 _TRIANGLES, _STRIP, _FAN = 4, 5, 6
 _GLB_MAGIC = b"glTF"
 _CHUNK_JSON, _CHUNK_BIN = 0x4E4F534A, 0x004E4942
+
+
+def _is_finite_number(value) -> bool:
+    """A JSON number that is a finite float (not a boolean, not an integer too big for a float)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
+
+
+def _show(value, limit: int = 60) -> str:
+    """A JSON value for a message, shortened."""
+    text = json.dumps(value) if isinstance(value, (dict, list, str, int, float, bool, type(None))) else repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 @dataclass
@@ -116,10 +136,16 @@ class GltfFile:
             raise self.error(key, f"expected an array, got {type(value).__name__}")
         return value
 
-    def item(self, key: str, index, where: str) -> dict:
+    def index(self, key: str, index, where: str) -> int:
+        """``index`` checked to be a valid position in the top-level array ``key``."""
         items = self.items(key)
         if not (isinstance(index, int) and not isinstance(index, bool) and 0 <= index < len(items)):
-            raise self.error(where, f"{key} {index!r} does not exist (the file has {len(items)})")
+            raise self.error(where, f"{key} {_show(index)} does not exist (the file has {len(items)})")
+        return index
+
+    def item(self, key: str, index, where: str) -> dict:
+        items = self.items(key)
+        index = self.index(key, index, where)
         value = items[index]
         if not isinstance(value, dict):
             raise self.error(f"{key}[{index}]", "expected an object")
@@ -127,31 +153,28 @@ class GltfFile:
 
     def number(self, obj: dict, key: str, default, where: str, *, lo=None, hi=None) -> float:
         value = obj.get(key, default)
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise self.error(f"{where}.{key}", f"expected a finite number, got {value!r}")
+        if not _is_finite_number(value):
+            raise self.error(f"{where}.{key}", f"expected a finite number, got {_show(value)}")
         if (lo is not None and value < lo) or (hi is not None and value > hi):
-            raise self.error(f"{where}.{key}", f"expected a number in [{lo}, {hi}], got {value!r}")
+            raise self.error(f"{where}.{key}", f"expected a number in [{lo}, {hi}], got {_show(value)}")
         return float(value)
 
     def integer(self, obj: dict, key: str, default, where: str) -> int:
         value = obj.get(key, default)
         if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-            raise self.error(f"{where}.{key}", f"expected a whole number >= 0, got {value!r}")
+            raise self.error(f"{where}.{key}", f"expected a whole number >= 0, got {_show(value)}")
         return value
 
     def vector(self, obj: dict, key: str, default, n: int, where: str) -> np.ndarray:
         value = obj.get(key, default)
-        if not (
-            isinstance(value, list)
-            and len(value) == n
-            and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in value)
-        ):
-            raise self.error(f"{where}.{key}", f"expected an array of {n} finite numbers, got {value!r}")
+        if not (isinstance(value, list) and len(value) == n and all(map(_is_finite_number, value))):
+            raise self.error(f"{where}.{key}", f"expected an array of {n} finite numbers, got {_show(value)}")
         return np.array(value, dtype=np.float64)
 
     # -- buffers and accessors -----------------------------------------------------
 
     def buffer(self, index: int, where: str) -> bytes:
+        index = self.index("buffers", index, where)
         if index in self._buffers:
             return self._buffers[index]
         buf = self.item("buffers", index, where)
@@ -211,11 +234,11 @@ class GltfFile:
         acc = self.item("accessors", index, where)
         awhere = f"accessors[{index}]"
         ctype = acc.get("componentType")
-        if ctype not in _COMPONENT_TYPES:
-            raise self.error(f"{awhere}.componentType", f"unknown component type {ctype!r}")
+        if not (isinstance(ctype, int) and ctype in _COMPONENT_TYPES):
+            raise self.error(f"{awhere}.componentType", f"unknown component type {_show(ctype)}")
         kind = acc.get("type")
-        if kind not in _COMPONENTS:
-            raise self.error(f"{awhere}.type", f"unknown type {kind!r}")
+        if not (isinstance(kind, str) and kind in _COMPONENTS):
+            raise self.error(f"{awhere}.type", f"unknown type {_show(kind)}")
         dtype, ncomp = _COMPONENT_TYPES[ctype], _COMPONENTS[kind]
         count = self.integer(acc, "count", None, awhere)
         if "bufferView" in acc:
@@ -223,14 +246,23 @@ class GltfFile:
                 acc["bufferView"], self.integer(acc, "byteOffset", 0, awhere), count, dtype, ncomp, awhere
             )
         else:
+            # Nothing in the file bounds a zero-filled accessor's size, so cap it
+            # rather than let a hostile count allocate gigabytes.
+            if count * ncomp > MAX_ZERO_FILLED:
+                raise self.error(
+                    f"{awhere}.count", f"{count} elements without a bufferView is more than this reader allows"
+                )
             values = np.zeros((count, ncomp), dtype)
         sparse = acc.get("sparse")
         if isinstance(sparse, dict):
             values = values.copy()
             swhere = f"{awhere}.sparse"
             n = self.integer(sparse, "count", None, swhere)
-            idx, val = sparse.get("indices", {}), sparse.get("values", {})
-            itype = _COMPONENT_TYPES.get(idx.get("componentType"))
+            idx, val = sparse.get("indices"), sparse.get("values")
+            if not (isinstance(idx, dict) and isinstance(val, dict)):
+                raise self.error(swhere, "needs indices and values objects")
+            icode = idx.get("componentType")
+            itype = _COMPONENT_TYPES.get(icode) if isinstance(icode, int) else None
             if itype is None or itype.kind != "u":
                 raise self.error(f"{swhere}.indices.componentType", "expected an unsigned integer type")
             at = self._view(idx.get("bufferView"), self.integer(idx, "byteOffset", 0, swhere), n, itype, 1, swhere)
@@ -256,6 +288,8 @@ class GltfFile:
 
     def material(self, index: int | None, where: str) -> Material:
         """The :class:`Material` of glTF material ``index`` (None: raycaster's default grey)."""
+        if index is not None:
+            index = self.index("materials", index, where)
         if index not in self._materials:
             if index is None:
                 self._materials[None] = DEFAULT_MATERIAL
@@ -386,7 +420,12 @@ def _quaternion_matrix(q: np.ndarray) -> np.ndarray:
 def local_matrix(gltf: GltfFile, node: dict, where: str) -> np.ndarray:
     """A node's (4, 4) local transform: its ``matrix`` (column-major) or ``T @ R @ S``."""
     if "matrix" in node:
-        return gltf.vector(node, "matrix", None, 16, where).reshape(4, 4).T
+        m = gltf.vector(node, "matrix", None, 16, where).reshape(4, 4).T
+        if not np.array_equal(m[3], [0.0, 0.0, 0.0, 1.0]):
+            raise gltf.error(
+                f"{where}.matrix", "is not affine (its last row, elements 3, 7, 11, 15, must be 0, 0, 0, 1)"
+            )
+        return m
     m = np.eye(4)
     t = gltf.vector(node, "translation", [0.0, 0.0, 0.0], 3, where)
     r = gltf.vector(node, "rotation", [0.0, 0.0, 0.0, 1.0], 4, where)
@@ -423,23 +462,28 @@ def scene_nodes(gltf: GltfFile) -> list[NodeInstance]:
     if not isinstance(roots, list):
         raise gltf.error("scenes", "nodes: expected an array")
     out: list[NodeInstance] = []
-
-    def visit(i, parent: np.ndarray, path: tuple[int, ...], where: str) -> None:
+    seen: set[int] = set()
+    # Depth first, children in file order, without recursion (a deep hierarchy
+    # must not exhaust the stack). glTF gives every node at most one parent, so
+    # meeting a node twice means a cycle or a shared child, either invalid.
+    stack = [(r, np.eye(4), "scenes") for r in reversed(roots)]
+    while stack:
+        i, parent, where = stack.pop()
         node = gltf.item("nodes", i, where)
-        if i in path:
-            raise gltf.error(f"nodes[{i}]", "is its own ancestor (the node hierarchy has a cycle)")
         nwhere = f"nodes[{i}]"
-        world = parent @ local_matrix(gltf, node, nwhere)
+        if i in seen:
+            raise gltf.error(nwhere, "is reached twice (the node hierarchy has a cycle, or a node has two parents)")
+        seen.add(i)
+        with np.errstate(over="ignore", invalid="ignore"):
+            world = parent @ local_matrix(gltf, node, nwhere)
+        if not np.isfinite(world).all():
+            raise gltf.error(nwhere, "its world transform overflows")
         name = node.get("name") if isinstance(node.get("name"), str) and node.get("name") else nwhere
         out.append(NodeInstance(i, node, world, name))
         children = node.get("children", [])
         if not isinstance(children, list):
             raise gltf.error(f"{nwhere}.children", "expected an array")
-        for c in children:
-            visit(c, world, (*path, i), f"{nwhere}.children")
-
-    for r in roots:
-        visit(r, np.eye(4), (), "scenes")
+        stack.extend((c, world, f"{nwhere}.children") for c in reversed(children))
     return out
 
 
@@ -557,6 +601,20 @@ def mesh_triangles(gltf: GltfFile, mesh_index: int, *, normals: str = "auto", wh
     )
 
 
+#: Largest world coordinate accepted: Embree traces float32 (max 3.4e38).
+MAX_COORDINATE = 1e30
+
+
+def _world_vertices(gltf: GltfFile, inst: NodeInstance, tris: TriangleSet) -> np.ndarray:
+    """The instance's vertices in world space, checked to fit Embree's float32."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        world = transform_points(inst.world, tris.vertices)
+        ok = bool(np.all(np.abs(world) < MAX_COORDINATE))
+    if not ok:
+        raise gltf.error(f"nodes[{inst.index}]", f"places vertices beyond {MAX_COORDINATE:g}, too far for float32")
+    return world
+
+
 def _invertible(m: np.ndarray) -> bool:
     with np.errstate(all="ignore"):
         return bool(np.linalg.cond(m[:3, :3]) < 1e12)
@@ -582,13 +640,13 @@ def load_gltf_mesh(path: str | Path, *, normals: str = "auto", where: str = "mes
     for inst in scene_nodes(gltf):
         if "mesh" not in inst.node or not _invertible(inst.world):
             continue
-        index = inst.node["mesh"]
+        index = gltf.index("meshes", inst.node["mesh"], f"nodes[{inst.index}].mesh")
         if index not in cache:
             cache[index] = mesh_triangles(gltf, index, normals=normals, where=f"nodes[{inst.index}].mesh")
         tris = cache[index]
         if tris is None:
             continue
-        all_v.append(transform_points(inst.world, tris.vertices))
+        all_v.append(_world_vertices(gltf, inst, tris))
         all_n.append(transform_normals(inst.world, tris.normals))
         all_f.append(tris.faces + offset)
         remap = []
@@ -615,12 +673,15 @@ def load_gltf_mesh(path: str | Path, *, normals: str = "auto", where: str = "mes
 # -- whole scenes ------------------------------------------------------------------
 
 
-def _axes(world: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _axes(gltf: GltfFile, inst: NodeInstance) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A node's world origin, and its local -Z and +Y as unit world directions."""
-    linear = world[:3, :3]
+    linear = inst.world[:3, :3]
     forward = linear @ np.array([0.0, 0.0, -1.0])
     up = linear @ np.array([0.0, 1.0, 0.0])
-    return world[:3, 3].copy(), forward / np.linalg.norm(forward), up / np.linalg.norm(up)
+    f_len, u_len = np.linalg.norm(forward), np.linalg.norm(up)
+    if not (f_len > 1e-12 and u_len > 1e-12 and np.isfinite(f_len) and np.isfinite(u_len)):
+        raise gltf.error(f"nodes[{inst.index}]", "its world transform collapses the local axes (scale 0?)")
+    return inst.world[:3, 3].copy(), forward / f_len, up / u_len
 
 
 def image_size(aspect: float | None, width: int | None, height: int | None) -> tuple[int, int]:
@@ -644,7 +705,9 @@ def _camera(gltf: GltfFile, inst: NodeInstance, index: int) -> tuple[Camera, flo
     """Our camera for glTF camera ``index`` on node ``inst``, and its aspect ratio (or None)."""
     cam = gltf.item("cameras", index, f"nodes[{inst.index}].camera")
     where = f"cameras[{index}]"
-    eye, forward, up = _axes(inst.world)
+    eye, forward, up = _axes(gltf, inst)
+    if not np.all(np.abs(eye) < MAX_COORDINATE):
+        raise gltf.error(f"nodes[{inst.index}]", f"places the camera beyond {MAX_COORDINATE:g}, too far for float32")
     kind = cam.get("type")
     if kind == "perspective":
         p = cam.get("perspective")
@@ -718,6 +781,8 @@ def punctual_lights(gltf: GltfFile, nodes: list[NodeInstance]) -> list[Light]:
     ext = gltf.doc.get("extensions", {})
     table = ext.get("KHR_lights_punctual", {}) if isinstance(ext, dict) else {}
     defs = table.get("lights", []) if isinstance(table, dict) else []
+    if not isinstance(defs, list):
+        raise gltf.error("extensions.KHR_lights_punctual.lights", "expected an array")
     lights = []
     for inst in nodes:
         node_ext = inst.node.get("extensions", {})
@@ -737,35 +802,41 @@ def punctual_light(gltf: GltfFile, d: dict, index: int, inst: NodeInstance) -> L
     where = f"extensions.KHR_lights_punctual.lights[{index}]"
     color = np.clip(gltf.vector(d, "color", [1.0, 1.0, 1.0], 3, where), 0.0, None)
     intensity = gltf.number(d, "intensity", 1.0, where, lo=0.0)
-    rgb = color * intensity * LIGHT_SCALE
+    with np.errstate(over="ignore"):
+        rgb = color * intensity * LIGHT_SCALE
+    if not np.isfinite(rgb).all():
+        raise gltf.error(where, "color * intensity overflows")
     name = d.get("name") if isinstance(d.get("name"), str) and d.get("name") else inst.name
-    position, forward, _ = _axes(inst.world)
+    position = inst.world[:3, 3].copy()
+    if not np.all(np.abs(position) < MAX_COORDINATE):
+        raise gltf.error(f"nodes[{inst.index}]", f"places a light beyond {MAX_COORDINATE:g}, too far for float32")
     kind = d.get("type")
+    if kind == "point":  # needs no direction, so a node scaled to zero still places it
+        return Light("point", position=position, diffuse=rgb, specular=rgb, attenuation=(0.0, 0.0, 1.0), name=name)
+    if kind not in ("spot", "directional"):
+        raise gltf.error(f"{where}.type", f"expected 'point', 'spot' or 'directional', got {_show(kind)}")
+    _, forward, _ = _axes(gltf, inst)
     if kind == "directional":
         return Light("directional", direction=forward, diffuse=rgb, specular=rgb, name=name)
-    if kind == "point":
-        return Light("point", position=position, diffuse=rgb, specular=rgb, attenuation=(0.0, 0.0, 1.0), name=name)
-    if kind == "spot":
-        spot = d.get("spot", {})
-        if not isinstance(spot, dict):
-            raise gltf.error(f"{where}.spot", "expected an object")
-        outer = gltf.number(spot, "outerConeAngle", math.pi / 4, f"{where}.spot", lo=0.0, hi=math.pi / 2)
-        inner = gltf.number(spot, "innerConeAngle", 0.0, f"{where}.spot", lo=0.0, hi=math.pi / 2)
-        if outer <= 0:
-            raise gltf.error(f"{where}.spot.outerConeAngle", "must be greater than 0")
-        cutoff = math.degrees(outer)
-        return Light(
-            "spot",
-            position=position,
-            direction=forward,
-            diffuse=rgb,
-            specular=rgb,
-            attenuation=(0.0, 0.0, 1.0),
-            cutoff_deg=cutoff,
-            penumbra_deg=min(max(cutoff - math.degrees(inner), 0.0), cutoff),
-            name=name,
-        )
-    raise gltf.error(f"{where}.type", f"expected 'point', 'spot' or 'directional', got {kind!r}")
+    spot = d.get("spot", {})
+    if not isinstance(spot, dict):
+        raise gltf.error(f"{where}.spot", "expected an object")
+    outer = gltf.number(spot, "outerConeAngle", math.pi / 4, f"{where}.spot", lo=0.0, hi=math.pi / 2)
+    inner = gltf.number(spot, "innerConeAngle", 0.0, f"{where}.spot", lo=0.0, hi=math.pi / 2)
+    if outer <= 0:
+        raise gltf.error(f"{where}.spot.outerConeAngle", "must be greater than 0")
+    cutoff = math.degrees(outer)
+    return Light(
+        "spot",
+        position=position,
+        direction=forward,
+        diffuse=rgb,
+        specular=rgb,
+        attenuation=(0.0, 0.0, 1.0),
+        cutoff_deg=cutoff,
+        penumbra_deg=min(max(cutoff - math.degrees(inner), 0.0), cutoff),
+        name=name,
+    )
 
 
 def load_gltf_scene(
@@ -811,13 +882,13 @@ def load_gltf_scene(
     for inst in nodes:
         if "mesh" not in inst.node or not _invertible(inst.world):
             continue
-        index = inst.node["mesh"]
+        index = gltf.index("meshes", inst.node["mesh"], f"nodes[{inst.index}].mesh")
         if index not in cache:
             cache[index] = mesh_triangles(gltf, index, where=f"nodes[{inst.index}].mesh")
         tris = cache[index]
         if tris is None:
             continue
-        world_v = transform_points(inst.world, tris.vertices)
+        world_v = _world_vertices(gltf, inst, tris)
         lo, hi = np.minimum(lo, world_v.min(axis=0)), np.maximum(hi, world_v.max(axis=0))
         objects.append(
             SceneObject(Mesh(path=path, triangles=tris), material=None, transform=inst.world, name=inst.name)

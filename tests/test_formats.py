@@ -581,6 +581,41 @@ def test_gltf_errors_say_where(tmp_path, change, what):
     assert str(path) in str(err.value) and what in str(err.value)
 
 
+@pytest.mark.parametrize(
+    ("change", "what"),
+    [
+        (lambda d: d["nodes"].append({"children": [0]}) or d["scenes"][0]["nodes"].append(3), "reached twice"),
+        (lambda d: d["nodes"][0].update(matrix=[1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 2]), "not affine"),
+        (lambda d: d["nodes"][1].update(scale=[0, 0, 0]), "collapses the local axes"),
+        (lambda d: d["nodes"][0].update(translation=[10**400, 0, 0]), "finite numbers"),
+        (lambda d: d["accessors"].append({"componentType": 5126, "type": "VEC3", "count": 10**9}), "count"),
+        (
+            lambda d: d["extensions"]["KHR_lights_punctual"]["lights"][0].update(intensity=1e308, color=[10, 10, 10]),
+            "overflows",
+        ),
+    ],
+)
+def test_gltf_hostile_files_are_errors(tmp_path, change, what):
+    def apply(d):
+        change(d)
+        if d["accessors"][-1].get("count") == 10**9:  # make a primitive use the huge accessor
+            d["meshes"][0]["primitives"][0]["attributes"]["POSITION"] = len(d["accessors"]) - 1
+
+    with pytest.raises(SceneError, match=what):
+        load_gltf_scene(broken(tmp_path, apply))
+
+
+def test_gltf_deep_hierarchy_is_walked_without_recursion(tmp_path):
+    b = GltfBuilder()
+    pos, faces, nrm = quad()
+    parent = b.node(mesh=b.mesh(b.primitive(pos, faces, normals=nrm)), root=False)
+    for _ in range(3000):  # each node one unit further along x
+        parent = b.node(children=[parent], translation=[1, 0, 0], root=False)
+    b.doc["scenes"][0]["nodes"].append(parent)
+    (obj,) = load_gltf_scene(b.write(tmp_path / "deep.gltf")).objects
+    np.testing.assert_allclose(obj.transform[:3, 3], [3000, 0, 0])
+
+
 def test_gltf_index_out_of_range_is_an_error(tmp_path):
     b = GltfBuilder()
     pos, _, _ = quad()
