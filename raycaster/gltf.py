@@ -199,6 +199,8 @@ class GltfFile:
             raise self.error(f"{bwhere}.uri", f"expected a local file, got the URL {uri!r} (URLs are not followed)")
         else:
             file = self.path.parent / unquote(uri)
+            if file.exists() and not file.is_file():
+                raise self.error(f"{bwhere}.uri", f"{file} is not a regular file")
             try:
                 data = file.read_bytes()
             except OSError as exc:
@@ -354,6 +356,8 @@ def read_gltf(path: str | Path, label: str | None = None) -> GltfFile:
     """
     path = Path(path)
     label = str(path) if label is None else label
+    if path.exists() and not path.is_file():
+        raise SceneError(f"{label}: cannot read glTF file: not a regular file")
     try:
         raw = path.read_bytes()
     except OSError as exc:

@@ -563,6 +563,7 @@ def broken(tmp_path: Path, change) -> Path:
     [
         (lambda d: d["buffers"][0].update(uri="https://example.com/x.bin"), "buffers[0].uri"),
         (lambda d: d["buffers"][0].update(uri="missing.bin"), "cannot read"),
+        (lambda d: d["buffers"][0].update(uri="/dev/zero"), "not a regular file"),
         (lambda d: d["buffers"][0].update(byteLength=10**6), "byteLength"),
         (lambda d: d["meshes"][0]["primitives"][0].update(indices=99), "accessors 99 does not exist"),
         (lambda d: d["accessors"][0].update(count=1000), "reads past the end"),
