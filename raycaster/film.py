@@ -11,6 +11,7 @@ clamp to [0, 1], then the sRGB transfer function (OIIO's colour conversion).
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -214,7 +215,21 @@ class AtomicOutput:
                 self.tmp.unlink(missing_ok=True)
                 raise OutputError(f"{self.path}: cannot write: {err.strerror}") from None
         else:
+            # Measured before the temporary file goes: it is what filled the disk.
+            full = isinstance(exc, (OSError, OutputError)) and _disk_full(self.tmp)
             self.tmp.unlink(missing_ok=True)
+            if full:
+                raise OutputError(f"{self.path}: cannot write: no space left on the device") from None
+            if isinstance(exc, OSError):
+                raise OutputError(f"{self.path}: cannot write: {exc.strerror or exc}") from None
+        return False
+
+
+def _disk_full(path: Path) -> bool:
+    """Whether the file system holding ``path`` has (almost) no space left."""
+    try:
+        return shutil.disk_usage(path.parent).free < 2**20
+    except OSError:
         return False
 
 
@@ -229,6 +244,17 @@ def _write_buffer(path: Path, spec, data: np.ndarray, final: Path) -> None:
     ok = out.close() and ok
     if not ok:
         raise OutputError(f"{final}: writing failed: {err or oiio.geterror() or 'unknown error (disk full?)'}")
+    if path.suffix.lower() == ".png" and not _ends_with_iend(path):
+        # OIIO's PNG writer reports no error when the disk fills; a PNG is
+        # complete only if it ends with its IEND chunk.
+        raise OutputError(f"{final}: writing failed: the file written is incomplete")
+
+
+def _ends_with_iend(path: Path) -> bool:
+    with open(path, "rb") as f:
+        f.seek(0, os.SEEK_END)
+        f.seek(max(0, f.tell() - 12))
+        return f.read() == b"\x00\x00\x00\x00IEND\xaeB`\x82"
 
 
 class StreamingEXR:
