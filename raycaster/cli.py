@@ -118,7 +118,9 @@ class _Progress:
         if not quiet:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=total, unit="row", delay=1.0, leave=False, file=sys.stderr, dynamic_ncols=True)
+            self.bar = tqdm(
+                total=total, unit="row", delay=1.0, leave=False, file=sys.stderr, dynamic_ncols=True, disable=None
+            )  # disable=None: no bar when stderr is not a terminal (a log keeps one clean line)
 
     def __call__(self, done: int, total: int) -> None:
         if self.bar is not None:
@@ -242,6 +244,10 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INTERRUPTED
     except MemoryError:
         print("error: out of memory; lower the resolution or samples", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except OSError as exc:  # a file system fault the library did not foresee: still one line
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"error: {where}{exc.strerror or exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     return EXIT_OK
 
