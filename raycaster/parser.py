@@ -200,6 +200,9 @@ def load_scene(path: str | os.PathLike) -> Scene:
         raise SceneError(
             f"{label}: cannot read scene file: not UTF-8 text (byte {raw[offset]:#04x} at offset {offset})"
         ) from None
+    if not text.strip():
+        # More often a failed copy or download than a scene; a comment makes it one.
+        raise SceneError(f"{label}: the scene file is empty (a file with only a comment is the default scene)")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -84,8 +84,14 @@ def assert_error(error, text: str, key_path: str, what: str) -> None:
 # -- valid scenes ------------------------------------------------------------
 
 
-def test_empty_file_is_a_scene_of_defaults(load):
-    scene = load("")
+def test_empty_file_is_an_error(error):
+    for text in ("", "\n  \n\t\n", "\ufeff"):
+        message, file = error(text)
+        assert message == f"{file}: the scene file is empty (a file with only a comment is the default scene)"
+
+
+def test_file_of_comments_is_a_scene_of_defaults(load):
+    scene = load("# nothing here yet\n")
     defaults = ImageSettings()
     assert (scene.image.width, scene.image.height, scene.image.samples, scene.image.seed) == (640, 480, 1, 0)
     assert scene.image.tessellation_tolerance == defaults.tessellation_tolerance == 0.25
@@ -101,7 +107,7 @@ def test_empty_file_is_a_scene_of_defaults(load):
 
 
 def test_scene_remembers_its_path(scene_file):
-    path = scene_file("")
+    path = scene_file("# empty\n")
     assert load_scene(path).path == path
     assert load_scene(str(path)).path == path
 
