@@ -7,12 +7,19 @@ process) and skipped, saying why, where it does not.
 
 from __future__ import annotations
 
+import ctypes
+import errno
+import os
 import re
+import signal
+import subprocess
 import sys
+import time
 
 import pytest
+from conftest import SCENES
 
-from raycaster import resources
+from raycaster import cli, resources
 from raycaster.errors import SceneError
 from raycaster.parser import parse_scene
 from raycaster.render import render
@@ -81,3 +88,229 @@ def test_a_render_that_fits_the_limit_runs(monkeypatch):
     monkeypatch.setenv(resources.LIMIT_VARIABLE, "64M")
     frame = render(parse_scene(TINY), 16, 8, 1, 1)
     assert frame.color.shape == (8, 16, 3)
+
+
+# -- helpers: the real command, and a process that file permissions apply to -----------
+
+LECTURE = SCENES / "lecture.toml"
+SMALL = ["--width", "32", "--height", "12", "-q"]
+
+
+def _drop_root_file_powers() -> None:  # pragma: no cover - runs in the child
+    """preexec_fn: drop CAP_DAC_OVERRIDE and CAP_DAC_READ_SEARCH from the bounding set.
+
+    Root ignores file permissions through those two capabilities; without them
+    in the bounding set, the program exec'd next keeps uid 0 (so it can still
+    run Python from /root) but a file of mode 000 is as unreadable to it as to
+    anyone. Setting the uid to nobody would not do: nobody cannot reach the
+    Python under /root.
+    """
+    libc = ctypes.CDLL(None, use_errno=True)
+    for cap in (1, 2):  # CAP_DAC_OVERRIDE, CAP_DAC_READ_SEARCH
+        if libc.prctl(24, cap, 0, 0, 0) != 0:  # PR_CAPBSET_DROP
+            raise OSError(ctypes.get_errno(), "prctl(PR_CAPBSET_DROP) failed")
+
+
+def run(*args: str, restricted: bool = False, timeout: float = 120) -> subprocess.CompletedProcess:
+    """The CLI in a subprocess; ``restricted``: file permissions apply even if we are root."""
+    preexec = _drop_root_file_powers if restricted and os.geteuid() == 0 else None
+    return subprocess.run(
+        [sys.executable, "-m", "raycaster.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        preexec_fn=preexec,
+    )
+
+
+@pytest.fixture
+def permissions_apply(tmp_path):
+    """Skip unless a restricted subprocess is really refused a mode-000 file."""
+    probe = tmp_path / "probe"
+    probe.write_text("x")
+    probe.chmod(0)
+    proc = subprocess.run(
+        [sys.executable, "-c", f"open({str(probe)!r})"],
+        capture_output=True,
+        preexec_fn=_drop_root_file_powers if os.geteuid() == 0 else None,
+    )
+    probe.unlink()
+    if proc.returncode == 0:
+        pytest.skip("file permissions cannot be made to apply here (root without a way to drop CAP_DAC_OVERRIDE)")
+
+
+def one_line(proc: subprocess.CompletedProcess) -> str:
+    assert "Traceback" not in proc.stderr, proc.stderr
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1, proc.stderr
+    return lines[0]
+
+
+# -- the scene file itself, through the CLI ---------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("content", "what"),
+    [
+        (
+            b"[image]\nwidth = 64\n[camera\neye = [0, 0, 5]\n",
+            "invalid TOML: Expected ']' at the end of a table declaration (at line 3, column 8)",
+        ),
+        (LECTURE.read_bytes()[:400], "invalid TOML: "),  # cut inside a table
+        (
+            b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\x00\x00",
+            "cannot read scene file: not UTF-8 text (byte 0x89 at offset 0)",
+        ),
+        (b"\x00\x01\x02garbage", "invalid TOML: "),
+        (b"", "the scene file is empty"),
+        (
+            b"[materials.a]\ndiffuse = [1, 0, 0]\n[materials.a]\ndiffuse = [0, 1, 0]\n",
+            "invalid TOML: Cannot declare ('materials', 'a') twice (at line 3, column 13)",
+        ),
+    ],
+    ids=["bad-toml", "truncated", "binary", "control-bytes", "empty", "duplicate-material"],
+)
+def test_broken_scene_file(tmp_path, content, what):
+    scene = tmp_path / "scene.toml"
+    scene.write_bytes(content)
+    out = tmp_path / "out.exr"
+    proc = run("render", str(scene), "-o", str(out), *SMALL)
+    assert proc.returncode == 2
+    line = one_line(proc)
+    assert line.startswith(f"error: {scene}: {what}"), line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["scene.toml"]
+
+
+def test_scene_path_is_a_directory(tmp_path):
+    proc = run("render", str(tmp_path), "-o", str(tmp_path / "out.exr"), *SMALL)
+    assert proc.returncode == 2
+    assert one_line(proc) == f"error: {tmp_path}: cannot read scene file: Is a directory"
+
+
+def test_unreadable_scene_file(tmp_path, permissions_apply):
+    scene = tmp_path / "scene.toml"
+    scene.write_bytes(LECTURE.read_bytes())
+    scene.chmod(0)
+    proc = run("render", str(scene), "-o", str(tmp_path / "out.exr"), *SMALL, restricted=True)
+    assert proc.returncode == 2
+    assert one_line(proc) == f"error: {scene}: cannot read scene file: Permission denied"
+
+
+def test_unreadable_mesh_file(tmp_path, permissions_apply):
+    (tmp_path / "tet.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n")
+    (tmp_path / "tet.obj").chmod(0)
+    scene = tmp_path / "scene.toml"
+    scene.write_text('[[objects]]\nshape = "mesh"\nfile = "tet.obj"\n')
+    proc = run("render", str(scene), "-o", str(tmp_path / "out.exr"), *SMALL, restricted=True)
+    assert proc.returncode == 2
+    assert one_line(proc) == (
+        f"error: {scene}: objects[0].file: {tmp_path / 'tet.obj'}: cannot read mesh file: Permission denied"
+    )
+
+
+# -- the output -----------------------------------------------------------------------
+
+
+def test_unwritable_output_directory(tmp_path, permissions_apply):
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o555)
+    out = locked / "out.exr"
+    proc = run("render", str(LECTURE), "-o", str(out), *SMALL, restricted=True)
+    assert proc.returncode == 2
+    assert one_line(proc) == f"error: {out}: cannot write here: Permission denied"
+    assert list(locked.iterdir()) == []
+
+
+def test_output_directory_under_a_file(tmp_path):
+    (tmp_path / "notes.txt").write_text("keep me")
+    out = tmp_path / "notes.txt" / "out.exr"
+    proc = run("render", str(LECTURE), "-o", str(out), *SMALL)
+    assert proc.returncode == 2
+    assert one_line(proc) == f"error: {out}: the output directory {out.parent} does not exist"
+    assert (tmp_path / "notes.txt").read_text() == "keep me"
+
+
+def test_output_path_is_a_directory(tmp_path):
+    (tmp_path / "out.exr").mkdir()
+    proc = run("render", str(LECTURE), "-o", str(tmp_path / "out.exr"), *SMALL)
+    assert proc.returncode == 2
+    assert one_line(proc) == f"error: {tmp_path / 'out.exr'}: cannot write: Is a directory"
+    assert [p.name for p in tmp_path.iterdir()] == ["out.exr"] and list((tmp_path / "out.exr").iterdir()) == []
+
+
+@pytest.fixture
+def full_disk(tmp_path):
+    """A 16 KiB tmpfs: a real file system that fills up. Skips where mounting is not allowed."""
+    mount = tmp_path / "small"
+    mount.mkdir()
+    proc = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=16k", "tmpfs", str(mount)], capture_output=True)
+    if proc.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs to fill: {proc.stderr.decode().strip() or 'mount failed'}")
+    try:
+        yield mount
+    finally:
+        subprocess.run(["umount", str(mount)], check=True)
+
+
+@pytest.mark.parametrize("name", ["out.exr", "out.png"])
+def test_full_disk(full_disk, name):
+    out = full_disk / name
+    # Coloured light on white: neither the EXR nor the PNG compresses into 16 KiB.
+    proc = run("render", str(SCENES / "colored-lights.toml"), "-o", str(out), "--width", "400", "--height", "300", "-q")
+    assert proc.returncode == 2
+    assert one_line(proc) == f"error: {out}: cannot write: no space left on the device"
+    assert list(full_disk.iterdir()) == []  # neither the output nor the temporary file
+
+
+def test_a_failed_write_keeps_the_old_output(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "out.png"
+    out.write_bytes(b"the previous render")
+
+    def broken(*args, **kwargs):
+        raise OSError(errno.EIO, "Input/output error")
+
+    monkeypatch.setattr("raycaster.film._write_buffer", broken)
+    assert cli.main(["render", str(LECTURE), "-o", str(out), *SMALL]) == 2
+    assert capsys.readouterr().err == f"error: {out}: cannot write: Input/output error\n"
+    assert out.read_bytes() == b"the previous render"
+    assert [p.name for p in tmp_path.iterdir()] == ["out.png"]
+
+
+# -- Ctrl-C -----------------------------------------------------------------------------
+
+
+def test_sigint_stops_a_render_promptly_and_leaves_nothing(tmp_path):
+    out = tmp_path / "out.exr"
+    # About 8 s of work on two cores: long enough to be interrupted in the middle.
+    cmd = [sys.executable, "-m", "raycaster.cli", "render", str(SCENES / "colored-lights.toml"), "-o", str(out)]
+    proc = subprocess.Popen(
+        [*cmd, "--width", "2000", "--height", "2000", "--samples", "16"], stderr=subprocess.PIPE, text=True
+    )
+    try:
+        time.sleep(2.5)  # imports, scene, BVH: then the bands are being traced
+        assert proc.poll() is None, f"the render ended before it could be interrupted: {proc.stderr.read()}"
+        sent = time.perf_counter()
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=30)
+        seconds = time.perf_counter() - sent
+    finally:
+        proc.kill()
+    assert proc.returncode == 130
+    assert stderr == "interrupted: no output written\n"
+    assert seconds < 1.5, f"took {seconds:.2f} s to stop"
+    assert list(tmp_path.iterdir()) == []  # no output, no temporary file
+
+
+def test_interrupt_keeps_the_old_output(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "out.exr"
+    out.write_bytes(b"the previous render")
+
+    def interrupt(self, done, total):
+        raise KeyboardInterrupt  # as SIGINT would, with the temporary file open
+
+    monkeypatch.setattr(cli._Progress, "__call__", interrupt)
+    assert cli.main(["render", str(LECTURE), "-o", str(out), "--width", "64", "--height", "600"]) == 130
+    assert capsys.readouterr().err == "interrupted: no output written\n"
+    assert out.read_bytes() == b"the previous render"
+    assert [p.name for p in tmp_path.iterdir()] == ["out.exr"]
