@@ -282,10 +282,10 @@ def test_a_failed_write_keeps_the_old_output(tmp_path, monkeypatch, capsys):
 
 def test_sigint_stops_a_render_promptly_and_leaves_nothing(tmp_path):
     out = tmp_path / "out.exr"
-    # About 8 s of work on two cores: long enough to be interrupted in the middle.
+    # Half a minute of work on two cores today: still rendering when interrupted, however much faster it gets.
     cmd = [sys.executable, "-m", "raycaster.cli", "render", str(SCENES / "colored-lights.toml"), "-o", str(out)]
     proc = subprocess.Popen(
-        [*cmd, "--width", "2000", "--height", "2000", "--samples", "16"], stderr=subprocess.PIPE, text=True
+        [*cmd, "--width", "2000", "--height", "2000", "--samples", "64"], stderr=subprocess.PIPE, text=True
     )
     try:
         time.sleep(2.5)  # imports, scene, BVH: then the bands are being traced
