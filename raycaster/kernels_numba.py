@@ -1,12 +1,16 @@
 """The compiled loops (numba); imported by :func:`raycaster.kernels.get` only.
 
 The maths lives in two per-lane functions, :func:`surface_lane` (the surface
-record of one hit) and :func:`shade_lane` (the lecture's model at one point).
-Every kernel is a loop around them, so the probe (:func:`raycaster.render.trace`
-then :func:`raycaster.render.shade_surface`, one lane at a time) and the fused
-render loop (:func:`render_band`) run the same code. Each function names the
+record of one hit) and :func:`shade_lane` (the lecture's model at one point);
+:func:`surface` and :func:`shade` are loops around them, used by
+:func:`raycaster.render.trace` and :func:`raycaster.render.shade_surface`.
+:func:`render_band`, the fused loop for scenes without curved primitive parts,
+writes the same two functions out in place, because numba's inlining of them
+made it two to three times slower. So that the single-ray API still answers
+with the render's own code, :func:`raycaster.render.shade_ray` takes its passes
+from :func:`render_band` whenever the render would. Each function names the
 numpy code it transcribes; keep them in step (``tests/test_performance_paths.py``
-compares the two).
+compares them lane for lane).
 
 No ``fastmath``: the loops must round as the numpy code does.
 """

@@ -905,6 +905,16 @@ def shade_ray(
         zero3 = np.zeros(3)
         return RayResult(False, math.inf, nan3, nan3, -d[0], -1, "", -1, None, background, zero3, zero3, zero3, [])
     ambient, diffuse, specular, terms = shade_surface(prep, surf, d, keep_terms=True)
+    ctx = _context(prep)
+    if ctx.fused:
+        # render() shades this scene in the fused loop: take the passes from that
+        # very loop (on this one ray), so shade_ray answers with the render's own
+        # code; the per-light terms above explain them, term by term.
+        out = _band_views(_empty_frame(1, 1), 0, 1)
+        _shade_rays(prep, ctx, o.astype(np.float32), d.astype(np.float32), 1, out)
+        if out.alpha[0] > 0:
+            ambient, diffuse, specular = (out.ambient.astype(np.float64), out.diffuse.astype(np.float64),
+                                          out.specular.astype(np.float64))  # fmt: skip
     k = int(surf.obj[0])
     per_light = []
     for light, term in zip(scene.lights, terms, strict=True):

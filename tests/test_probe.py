@@ -155,3 +155,20 @@ def test_probe_gltf_scene(tmp_path: Path):
     assert data["hit"] and data["lights"][0]["name"] == "headlight"
     # The centre pixel looks straight down the headlight: lambert = 1.
     assert data["lights"][0]["lambert"] == pytest.approx(1.0)
+
+
+def test_probe_equals_the_rendered_pixel_on_meshes():
+    # scenes/mesh.toml has no curved primitive parts, so with numba the render
+    # takes its fused loop; shade_ray must answer with that loop too.
+    scene = raycaster.load_scene(SCENES / "mesh.toml")
+    w, h = 64, 48
+    prep = raycaster.prepare(scene, w, h)
+    frame = raycaster.render(scene, w, h, 1, threads=1, prepared=prep)
+    hits = 0
+    for row in range(0, h, 5):
+        for col in range(0, w, 5):
+            probe = probe_pixel(scene, row, col, width=w, height=h, prepared=prep)
+            np.testing.assert_allclose(probe.result.color, frame.color[row, col], rtol=1e-5, atol=1e-6)
+            assert probe.result.hit == bool(frame.alpha[row, col] > 0)
+            hits += probe.result.hit
+    assert hits > 20  # the grid crosses both meshes
