@@ -544,15 +544,14 @@ def mesh_triangles(gltf: GltfFile, mesh_index: int, *, normals: str = "auto", wh
     TriangleSet or None
         None when the mesh has no triangles (only points or lines).
     """
-    from .meshes import _smooth_normals, per_face_materials, validate_triangles
+    from .meshes import _smooth_normals, assemble_triangles, validate_triangles
 
     mesh = gltf.item("meshes", mesh_index, where)
     mwhere = f"meshes[{mesh_index}]"
     primitives = mesh.get("primitives", [])
     if not isinstance(primitives, list):
         raise gltf.error(f"{mwhere}.primitives", "expected an array")
-    all_v, all_f, all_n, parts = [], [], [], []
-    offset = 0
+    parts = []
     for p, prim in enumerate(primitives):
         pwhere = f"{mwhere}.primitives[{p}]"
         if not isinstance(prim, dict) or not isinstance(prim.get("attributes"), dict):
@@ -583,26 +582,10 @@ def mesh_triangles(gltf: GltfFile, mesh_index: int, *, normals: str = "auto", wh
             n = file_normals
         else:
             vertices, faces, n = _flat_normals(vertices, faces)
-        length = np.linalg.norm(n, axis=1, keepdims=True)
-        n = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
-        all_v.append(vertices)
-        all_f.append(faces + offset)
-        all_n.append(n)
-        parts.append((gltf.material(prim.get("material"), f"{pwhere}.material"), faces.shape[0]))
-        offset += vertices.shape[0]
-    if not all_f:
+        parts.append((vertices, faces, n, gltf.material(prim.get("material"), f"{pwhere}.material")))
+    if not parts:
         return None
-    face_material, materials = per_face_materials(parts)
-    faces = np.vstack(all_f).astype(np.int32)
-    return TriangleSet(
-        vertices=np.vstack(all_v),
-        faces=faces,
-        normals=np.vstack(all_n),
-        part=np.full(faces.shape[0], FLAT, dtype=np.int8),
-        flat=normals == "flat",
-        face_material=face_material,
-        materials=materials,
-    )
+    return assemble_triangles(parts, flat=normals == "flat")
 
 
 #: Largest world coordinate accepted: Embree traces float32 (max 3.4e38).

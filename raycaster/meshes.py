@@ -181,8 +181,7 @@ def load_mesh(path: Path, *, normals: str = "auto", where: str = "mesh") -> Tria
         from .gltf import load_gltf_mesh
 
         return load_gltf_mesh(path, normals=normals, where=where)
-    all_v, all_f, all_n, all_m = [], [], [], []
-    offset = 0
+    parts = []
     for vertices, faces, file_normals, material in _geometry_parts(path, where):
         keep = validate_triangles(vertices, faces, label)
         faces = faces[keep]
@@ -192,17 +191,34 @@ def load_mesh(path: Path, *, normals: str = "auto", where: str = "mesh") -> Tria
             n = file_normals
         else:
             vertices, faces, n = _smooth_normals(vertices, faces)
+        parts.append((vertices, faces, n, material))
+    if sum(part[1].shape[0] for part in parts) == 0:
+        raise SceneError(f"{where}: mesh file {path} has no triangles")
+    return assemble_triangles(parts, flat=normals == "flat")
+
+
+def assemble_triangles(parts: list, *, flat: bool) -> TriangleSet:
+    """One :class:`TriangleSet` from the parts of a mesh file (OBJ groups, glTF primitives).
+
+    Parameters
+    ----------
+    parts : list of ((V, 3) float, (F, 3) int, (V, 3) float, Material or None)
+        Each part's vertices, faces (indexing its own vertices), vertex normals
+        and material.
+    flat : bool
+        Shade with the geometric normal.
+    """
+    all_v, all_f, all_n, all_m = [], [], [], []
+    offset = 0
+    for vertices, faces, n, material in parts:
         length = np.linalg.norm(n, axis=1, keepdims=True)
         # Zero-length normals in a file are unusable; shading falls back to the
         # geometric normal where the interpolated one vanishes.
-        n = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+        all_n.append(np.divide(n, length, out=np.zeros_like(n), where=length > 0))
         all_v.append(vertices)
         all_f.append(faces + offset)
-        all_n.append(n)
         all_m.append((material, faces.shape[0]))
         offset += vertices.shape[0]
-    if not all_f or sum(f.shape[0] for f in all_f) == 0:
-        raise SceneError(f"{where}: mesh file {path} has no triangles")
     faces = np.vstack(all_f).astype(np.int32)
     face_material, materials = per_face_materials(all_m)
     return TriangleSet(
@@ -210,7 +226,7 @@ def load_mesh(path: Path, *, normals: str = "auto", where: str = "mesh") -> Tria
         faces=faces,
         normals=np.vstack(all_n),
         part=np.full(faces.shape[0], FLAT, dtype=np.int8),
-        flat=normals == "flat",
+        flat=flat,
         face_material=face_material,
         materials=materials,
     )
