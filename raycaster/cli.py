@@ -137,7 +137,10 @@ def _render(args: argparse.Namespace) -> int:
 
     scene_path = Path(args.scene)
     out = Path(args.output) if args.output else Path.cwd() / f"{scene_path.stem}.exr"
-    output_format(out)  # fail on a bad extension before spending time rendering
+    if output_format(out) == "exr" and args.pass_name != "beauty":  # fail before spending time rendering
+        from .film import OutputError
+
+        raise OutputError(f"--pass {args.pass_name}: only for PNG output; {out} will hold every pass as EXR layers")
     if not (out.parent if str(out.parent) else Path(".")).is_dir():
         from .film import OutputError
 

@@ -162,6 +162,13 @@ def test_missing_output_directory(tmp_path):
     assert len(proc.stderr.strip().splitlines()) == 1
 
 
+def test_single_pass_is_for_png_only(tmp_path):
+    out = tmp_path / "x.exr"
+    proc = run("render", str(LECTURE), "-o", str(out), "--pass", "diffuse")
+    assert proc.returncode == 2 and "--pass diffuse" in proc.stderr and "PNG" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and not out.exists()
+
+
 def test_bad_argument_exits_2(tmp_path):
     proc = run("render", str(LECTURE), "--width", "-3")
     assert proc.returncode == 2 and proc.stderr.startswith("error: ")
