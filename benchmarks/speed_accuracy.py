@@ -190,12 +190,23 @@ def run(args) -> tuple[list[Point], list[Point], dict]:
             )  # fmt: skip
             print(f"{label:34s} {tol:6g} px  {prep.triangle_count:7d} tris  {1e3 * total:7.1f} ms  {acc}", flush=True)
 
+    # Robust mode on *is* the default setting: reuse that measurement rather than
+    # timing the same configuration twice, whose noise alone would let one copy
+    # "dominate" the other on the Pareto front.
+    default = next(p for p in geometry if p.default)
     for robust in (True, False):
+        cracks = edge_crack_rate(robust, 2 if args.quick else 6)
+        if robust:
+            geometry.append(
+                Point("Embree robust mode", "on", default.seconds, default.render_seconds, width * height,
+                      default.triangles, default.mae, default.p999, default.mismatch, extra={"crack_rate": cracks})
+            )  # fmt: skip
+            print(f"robust=True: the default point above, edge/vertex rays wrong {100 * cracks:.3f}%", flush=True)
+            continue
         total, render, frame, prep = timed(base, width, height, 1, repeats, robust=robust)
         acc = compare(frame, ref1, labels1)
-        cracks = edge_crack_rate(robust, 2 if args.quick else 6)
         geometry.append(
-            Point("Embree robust mode", "on" if robust else "off", total, render, width * height,
+            Point("Embree robust mode", "off", total, render, width * height,
                   prep.triangle_count, acc.mae_all, acc.p999_all, acc.mismatch, extra={"crack_rate": cracks})
         )  # fmt: skip
         print(f"robust={robust}: {1e3 * total:.1f} ms, edge/vertex rays wrong {100 * cracks:.3f}%  {acc}", flush=True)
