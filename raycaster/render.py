@@ -718,7 +718,12 @@ def _run_in_order(
         for i in range(count):
             if cancel.is_set():
                 raise KeyboardInterrupt
-            finished(i, work(i))
+            result = work(i)
+            # ``work`` skips an item once ``cancel`` is set, and it may have been
+            # set since the check above: never pass a skipped item on.
+            if cancel.is_set():
+                raise KeyboardInterrupt
+            finished(i, result)
         return
     with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="raycaster") as pool:
         futures: dict[int, object] = {}

@@ -14,15 +14,16 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
 from conftest import SCENES
 
-from raycaster import cli, resources
+from raycaster import cli, film, resources
 from raycaster.errors import SceneError
 from raycaster.parser import parse_scene
-from raycaster.render import render
+from raycaster.render import render, render_to_file
 
 TINY = {
     "image": {"width": 16, "height": 8},
@@ -314,3 +315,68 @@ def test_interrupt_keeps_the_old_output(tmp_path, monkeypatch, capsys):
     assert capsys.readouterr().err == "interrupted: no output written\n"
     assert out.read_bytes() == b"the previous render"
     assert [p.name for p in tmp_path.iterdir()] == ["out.exr"]
+
+
+class _SetOnSecondQuery(threading.Event):
+    """A cancel event that becomes set when it is queried the second time.
+
+    The render loop asks once before a band and the band asks again before its
+    work: this is a Ctrl-C handler (or another thread) setting the event between
+    the two, the moment a skipped band can slip through as if it were done.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.queries = 0
+
+    def is_set(self) -> bool:
+        self.queries += 1
+        if self.queries == 2:
+            self.set()
+        return super().is_set()
+
+
+def test_cancel_between_the_loop_and_the_band_check_interrupts_a_one_thread_render(tmp_path):
+    scene = parse_scene(TINY)  # 16 x 8 pixels: a single band
+    # Before the fix render() returned the frame with the skipped band's np.empty rows.
+    with pytest.raises(KeyboardInterrupt):
+        render(scene, 16, 8, 1, 1, cancel=_SetOnSecondQuery())
+    # ... and render_to_file() handed the skipped band (None) to the EXR writer: AttributeError.
+    with pytest.raises(KeyboardInterrupt):
+        render_to_file(scene, tmp_path / "out.exr", 16, 8, 1, 1, cancel=_SetOnSecondQuery())
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("step", ["chmod", "replace"])
+def test_interrupt_while_the_output_is_renamed_into_place_leaves_no_temporary_file(tmp_path, monkeypatch, step):
+    out = tmp_path / "out.exr"
+    out.write_bytes(b"the previous render")
+    frame = render(parse_scene(TINY), 16, 8, 1, 1)
+
+    def interrupt(*args, **kwargs):
+        raise KeyboardInterrupt  # SIGINT arriving in the last step of the write
+
+    monkeypatch.setattr(film.os, step, interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        film.write_image(frame, out)
+    monkeypatch.undo()
+    assert out.read_bytes() == b"the previous render"
+    assert [p.name for p in tmp_path.iterdir()] == ["out.exr"]
+
+
+def test_a_write_never_changes_the_process_umask(tmp_path, monkeypatch):
+    # Reading the umask by setting it (os.umask(0) then back) opens a window in
+    # which files other threads create are world-writable.
+    frame = render(parse_scene(TINY), 16, 8, 1, 1)
+    old = os.umask(0o027)
+    try:
+        calls = []
+        real = os.umask
+        monkeypatch.setattr(film.os, "umask", lambda mask: calls.append(mask) or real(mask))
+        film.write_image(frame, tmp_path / "out.exr")
+        monkeypatch.undo()
+        assert calls == []
+        # A new file's mode under umask 027: rw for the owner, r for the group.
+        assert (tmp_path / "out.exr").stat().st_mode & 0o777 == 0o640
+    finally:
+        os.umask(old)
