@@ -207,13 +207,13 @@ class AtomicOutput:
             try:
                 # mkstemp makes the file private (0600); give it the mode any
                 # new file would get under the user's umask.
-                umask = os.umask(0)
-                os.umask(umask)
-                os.chmod(self.tmp, 0o666 & ~umask)
+                os.chmod(self.tmp, 0o666 & ~_umask())
                 os.replace(self.tmp, self.path)
-            except OSError as err:
+            except BaseException as err:  # Ctrl-C here too must leave no temporary file
                 self.tmp.unlink(missing_ok=True)
-                raise OutputError(f"{self.path}: cannot write: {err.strerror}") from None
+                if isinstance(err, OSError):
+                    raise OutputError(f"{self.path}: cannot write: {err.strerror}") from None
+                raise
         else:
             # Measured before the temporary file goes: it is what filled the disk.
             full = isinstance(exc, (OSError, OutputError)) and _disk_full(self.tmp)
@@ -223,6 +223,26 @@ class AtomicOutput:
             if isinstance(exc, OSError):
                 raise OutputError(f"{self.path}: cannot write: {exc.strerror or exc}") from None
         return False
+
+
+def _umask() -> int:
+    """The process umask, read without changing it where the system allows.
+
+    ``os.umask`` can only read the mask by setting it; while it is changed,
+    files other threads create get that mode. Linux reports it in
+    /proc/self/status; elsewhere the mask is briefly set to 077 (the most
+    private, so a file made meanwhile is never more open than meant).
+    """
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o077)
+    os.umask(mask)
+    return mask
 
 
 def _disk_full(path: Path) -> bool:
