@@ -140,7 +140,12 @@ def encode_srgb(linear: np.ndarray, exposure: float = 0.0) -> np.ndarray:
     """Apply exposure (x 2^EV), clamp to [0, 1] and the sRGB curve (OIIO's colorconvert)."""
     import OpenImageIO as oiio
 
-    exposed = np.clip(np.nan_to_num(linear * np.float32(2.0**exposure)), 0.0, 1.0).astype(np.float32)
+    # float32 spans 2**-149 .. 2**128, so beyond +-1000 EV nothing in [0, 1]
+    # changes; and 2.0**1024 overflows a Python float (OverflowError).
+    gain = 2.0 ** min(max(float(exposure), -1000.0), 1000.0)
+    with np.errstate(over="ignore"):  # a product past float64's range saturates to 1 below
+        exposed = np.asarray(linear, np.float64) * gain
+    exposed = np.clip(np.nan_to_num(exposed), 0.0, 1.0).astype(np.float32)
     h, w, c = exposed.shape
     buf = oiio.ImageBuf(oiio.ImageSpec(w, h, c, oiio.FLOAT))
     buf.set_pixels(oiio.ROI(0, w, 0, h, 0, 1, 0, c), exposed)

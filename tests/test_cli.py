@@ -172,3 +172,24 @@ def test_single_pass_is_for_png_only(tmp_path):
 def test_bad_argument_exits_2(tmp_path):
     proc = run("render", str(LECTURE), "--width", "-3")
     assert proc.returncode == 2 and proc.stderr.startswith("error: ")
+
+
+@pytest.mark.parametrize("ev", ["200", "2000", "-2000"])
+def test_extreme_exposure_saturates_or_blackens_quietly(tmp_path, ev):
+    # 2**200 times the smallest positive float32 (2**-149) is still >= 1: from
+    # +150 EV up every lit pixel is white and every black one stays black; at
+    # -2000 EV even float32's largest value (2**128) is far below one 8-bit step.
+    # Before the fix 2**2000 raised OverflowError (a traceback) and 2**200
+    # printed numpy overflow warnings.
+    exr, png = tmp_path / "a.exr", tmp_path / "a.png"
+    assert run("render", str(LECTURE), "-o", str(exr), "--width", "48", "--height", "18", "-q").returncode == 0
+    proc = run("render", str(LECTURE), "-o", str(png), "--width", "48", "--height", "18", "-q", f"--exposure={ev}")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr == ""
+    import OpenImageIO as oiio
+
+    got = oiio.ImageBuf(str(png)).get_pixels(oiio.FLOAT)
+    linear = read_image(exr)
+    expected = (linear > 0).astype(np.float32) if not ev.startswith("-") else np.zeros_like(linear)
+    assert (linear > 0).any() and (linear == 0).any()
+    np.testing.assert_array_equal(got, expected)
