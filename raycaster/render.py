@@ -131,8 +131,10 @@ def prepare(
         Build the BVH relative to the eye (the default, and the precise choice).
         False keeps world coordinates, only to show what recentring buys.
     """
-    width = int(width or scene.image.width)
-    height = int(height or scene.image.height)
+    width = int(scene.image.width if width is None else width)
+    height = int(scene.image.height if height is None else height)
+    if width < 1 or height < 1:
+        raise SceneError(f"image: width and height must be at least 1, got {width}, {height}")
     cam = scene.camera
     cam.basis()
     cam.window_for(width, height)
@@ -646,12 +648,7 @@ def render(
     (48, 64, 3)
     """
     start = time.perf_counter()
-    width = int(width or (prepared.width if prepared else scene.image.width))
-    height = int(height or (prepared.height if prepared else scene.image.height))
-    samples = int(samples or scene.image.samples)
-    if width < 1 or height < 1 or samples < 1:
-        raise SceneError(f"image: width, height and samples must be at least 1, got {width}, {height}, {samples}")
-    threads = int(threads or default_threads())
+    width, height, samples, threads = _settings(scene, prepared, width, height, samples, threads)
     check_render_memory(width, height, samples, threads=threads, band_pixels=BAND_PIXELS)  # before any work
     if prepared is None or (prepared.width, prepared.height) != (width, height) or prepared.scene is not scene:
         prepared = prepare(scene, width, height)
@@ -678,6 +675,26 @@ def render(
     _run_in_order(len(bands), work, finished, threads, cancel, ahead=len(bands))
     frame.metadata = frame_metadata(prepared, samples, threads, time.perf_counter() - start)
     return frame
+
+
+def _settings(scene: Scene, prepared, width, height, samples, threads) -> tuple[int, int, int, int]:
+    """Width, height, samples and threads of a render: as given, or (None) the defaults.
+
+    The defaults are the prepared scene's size, else the scene's ``[image]``, and
+    all the cores. 0 is not "the default": it is an error, as any value below 1.
+    """
+    if width is None:
+        width = prepared.width if prepared else scene.image.width
+    if height is None:
+        height = prepared.height if prepared else scene.image.height
+    width, height = int(width), int(height)
+    samples = int(scene.image.samples if samples is None else samples)
+    threads = int(default_threads() if threads is None else threads)
+    if width < 1 or height < 1 or samples < 1:
+        raise SceneError(f"image: width, height and samples must be at least 1, got {width}, {height}, {samples}")
+    if threads < 1:
+        raise SceneError(f"threads: must be at least 1, got {threads}")
+    return width, height, samples, threads
 
 
 def _empty_frame(height: int, width: int) -> Frame:
@@ -791,12 +808,7 @@ def render_to_file(
     if output_format(path) != "exr":
         frame = render(scene, width, height, samples, threads, prepared=prepared, progress=progress, cancel=cancel)
         return write_image(frame, path, exposure=exposure, pass_name=pass_name)
-    width = int(width or (prepared.width if prepared else scene.image.width))
-    height = int(height or (prepared.height if prepared else scene.image.height))
-    samples = int(samples or scene.image.samples)
-    if width < 1 or height < 1 or samples < 1:
-        raise SceneError(f"image: width, height and samples must be at least 1, got {width}, {height}, {samples}")
-    threads = int(threads or default_threads())
+    width, height, samples, threads = _settings(scene, prepared, width, height, samples, threads)
     check_render_memory(width, height, samples, threads=threads, band_pixels=BAND_PIXELS, streaming=True)
     if prepared is None or (prepared.width, prepared.height) != (width, height) or prepared.scene is not scene:
         prepared = prepare(scene, width, height)

@@ -133,3 +133,22 @@ def test_nonuniform_scale_transforms_normals_by_inverse_transpose():
     expected = np.array([x / 4, 0, np.sqrt(0.5)])
     np.testing.assert_allclose(hit.normal, expected / np.linalg.norm(expected), atol=1e-9)
     assert hit.t == pytest.approx(10 - np.sqrt(0.5), abs=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("size", "what"),
+    [((0, 4, 1, 1), "width"), ((8, 0, 1, 1), "height"), ((8, 4, 0, 1), "samples"), ((8, 4, 1, 0), "threads"),
+     ((8, 4, 1, -2), "threads"), ((-8, 4, 1, 1), "width")],
+)  # fmt: skip
+def test_zero_or_negative_sizes_are_errors_not_the_scene_defaults(tmp_path, size, what):
+    # None means "the scene's setting"; 0 used to mean it too (width or default),
+    # so render(scene, 0, 4) rendered 8 pixels wide, and threads=-2 was a ValueError.
+    from raycaster.render import render_to_file
+
+    scene = Scene(image=ImageSettings(width=8, height=4))
+    with pytest.raises(raycaster.SceneError, match=f"{what}.*at least 1"):
+        raycaster.render(scene, *size)
+    with pytest.raises(raycaster.SceneError, match=f"{what}.*at least 1"):
+        render_to_file(scene, tmp_path / "x.exr", *size)
+    assert list(tmp_path.iterdir()) == []
+    assert raycaster.render(scene, None, None, None, None).color.shape == (4, 8, 3)
