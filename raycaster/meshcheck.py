@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import SceneError
+from .wavefront import obj_statements  # the very statements normalize_obj hands trimesh
 
 #: Sizes of PLY property types.
 _PLY_TYPES = {
@@ -76,10 +77,7 @@ def _check_obj(data: bytes) -> str:
     text = data.decode("utf-8", errors="replace")
     vertices = faces = 0
     highest = (0, 0)  # the largest positive vertex index, and its line
-    for number, line in enumerate(text.splitlines(), 1):
-        fields = line.split("#", 1)[0].split()
-        if not fields:
-            continue
+    for number, fields in obj_statements(text):
         keyword = fields[0]
         if keyword == "v":
             if len(fields) < 4:

@@ -190,6 +190,41 @@ def parse_mtl(text: str, label: str = "mtl") -> dict[str, MtlEntry]:
     return entries
 
 
+def obj_statements(obj_text: str) -> list[tuple[int, list[str]]]:
+    r"""The statements of an OBJ text as ``(line number, words)``.
+
+    Comments are dropped, and a line ending in a backslash continues on the next
+    one, as if the two were one line with a space between them (so ``f 1 2\``
+    then ``3`` is the face ``1 2 3``). Lines end at LF, CR LF or a lone CR, the
+    ends :meth:`str.splitlines` knows. The line number is that of the
+    statement's first line. :func:`normalize_obj` and the structure check
+    (:mod:`raycaster.meshcheck`) both read the file through this, so they see
+    the same statements.
+
+    Examples
+    --------
+    >>> obj_statements("v 0 0 0 # origin\rf 1 2\\\r\n3\n\nusemtl a")
+    [(1, ['v', '0', '0', '0']), (2, ['f', '1', '2', '3']), (5, ['usemtl', 'a'])]
+    """
+    statements: list[tuple[int, list[str]]] = []
+    words: list[str] = []
+    first = 0
+    for number, raw in enumerate(obj_text.splitlines(), start=1):
+        line = raw.split("#", 1)[0].rstrip()
+        more = line.endswith("\\")
+        if not words:
+            first = number
+        words += (line[:-1] if more else line).split()
+        if more:
+            continue
+        if words:
+            statements.append((first, words))
+        words = []
+    if words:
+        statements.append((first, words))
+    return statements
+
+
 def normalize_obj(obj_text: str) -> str:
     r"""The OBJ text in the plain form trimesh parses correctly.
 
@@ -197,29 +232,28 @@ def normalize_obj(obj_text: str) -> str:
     follows the keyword at the very start of a line: ``v<TAB>1 0 0`` and indented
     statements are skipped, after which face indices point at the wrong vertices.
     It also resolves *relative* (negative) face indices against the end of the
-    whole file instead of the vertices read so far. So every line is rewritten
-    with comments dropped and whitespace collapsed to single spaces, backslash
-    continuations joined, and each index ``-k`` of an ``f`` or ``l`` statement
-    made absolute (``count + 1 - k`` for its kind, ``v``, ``vt`` or ``vn``).
+    whole file instead of the vertices read so far. So every statement
+    (:func:`obj_statements`: comments dropped, backslash continuations joined)
+    is written on one line with single spaces, and each index ``-k`` of an ``f``
+    or ``l`` statement made absolute (``count + 1 - k`` for its kind, ``v``,
+    ``vt`` or ``vn``).
 
     Examples
     --------
     >>> normalize_obj("v 0 0 0\nv\t1 0 0\n  v 0 1 0\nf -3 -2 -1 # tri\nv 0 0 1\nvn 0 0 1\nf 1//-1 -3//-1 -1//1")
     'v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\nv 0 0 1\nvn 0 0 1\nf 1//1 2//1 4//1'
     """
-    text = obj_text.replace("\\\r\n", "").replace("\\\n", "")
     counts = [0, 0, 0]  # v, vt, vn read so far
     kinds = {"v": 0, "vt": 1, "vn": 2}
     out = []
-    for line in text.split("\n"):
-        words = line.split("#", 1)[0].split()
-        if not words:
-            continue
+    for _, words in obj_statements(obj_text):
         head = words[0]
         if head in kinds:
             counts[kinds[head]] += 1
-        elif head in ("f", "l") and "-" in line:
+        elif head in ("f", "l"):
             for i in range(1, len(words)):
+                if "-" not in words[i]:
+                    continue
                 parts = words[i].split("/")
                 for k, part in enumerate(parts):
                     if part.startswith("-") and part[1:].isdigit():

@@ -140,6 +140,29 @@ def test_normalize_obj_fixes_tabs_indentation_and_relative_indices():
     assert normalize_obj(text) == "v 0 0 0\nv 1 0 0\nv 0 1 0\nvn 0 0 1\nf 1//1 2//1 3//1\nusemtl a b"
 
 
+def test_obj_line_continuations_are_joined(tmp_path):
+    # The OBJ format: a backslash at the end of a line continues the statement
+    # on the next, which is read as if the two were one line with a space between.
+    # So "f 1 2\\" + "3" is the face 1 2 3, not "f 1 23".
+    assert normalize_obj("v 0 0 0\nf 1 2\\\n3\n") == "v 0 0 0\nf 1 2 3"
+    obj = tmp_path / "continued.obj"
+    obj.write_bytes(b"v 0 0 0\nv 1 0 \\\n0\nv 0 1 0\r\nf 1 2\\\r\n3\nv 0 0 1\nf 1 \\\n 2 4\n")
+    tris = load_mesh(obj)
+    assert tris.triangle_count == 2
+    corners = {tuple(map(tuple, tris.vertices[f].tolist())) for f in tris.faces}
+    assert corners == {((0, 0, 0), (1, 0, 0), (0, 1, 0)), ((0, 0, 0), (1, 0, 0), (0, 0, 1))}
+
+
+def test_obj_with_carriage_return_line_ends(tmp_path):
+    # Classic Mac OS text: lines end in a lone CR. The structure check already
+    # reads such lines; the geometry must be read with the same lines.
+    obj = tmp_path / "mac.obj"
+    obj.write_bytes(b"v 0 0 0\rv 1 0 0\rv 0 1 0\rv 0 0 1\rf 1 2 3\rf 1 2 4\r")
+    tris = load_mesh(obj)
+    assert tris.triangle_count == 2
+    np.testing.assert_array_equal(tris.vertices[tris.faces[0]], [[0, 0, 0], [1, 0, 0], [0, 1, 0]])
+
+
 # A quad split into groups: faces before any usemtl, a usemtl with a comment,
 # a second group with relative indices and a tab, a material in the second of
 # two mtllib files, and a usemtl naming a material no MTL defines.
