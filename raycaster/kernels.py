@@ -49,8 +49,10 @@ def enabled() -> bool:
 def get():
     """The compiled kernels as a namespace, or None when numba is absent or disabled.
 
-    Compiling (or loading from the on-disk cache) happens on the first call, under
-    a lock, so that worker threads never race to compile.
+    The first call imports :mod:`raycaster.kernels_numba` (and numba) under a
+    lock. numba compiles each kernel, or loads it from the on-disk cache, on the
+    kernel's own first call, under numba's global compiler lock: worker threads
+    that first call a kernel at once wait for one compilation, they do not race.
     """
     global _kernels, _tried
     if not enabled():

@@ -90,8 +90,8 @@ def surface_lane(i, geom, prim, bu, bv, ng, tfar, origins, directions, offsets, 
     else:
         gx, gy, gz = vx, vy, vz
     # Interpolate unconditionally and choose afterwards: a branch around the
-    # interpolation made this loop several times slower. A mesh without vertex
-    # normals passes a (1, 3, 3) placeholder and all-flat triangles.
+    # interpolation made this loop several times slower. (A scene with no
+    # triangles has (0, 3, 3) corner normals, but then no ray hits.)
     c = g if g < corner_normals.shape[0] else 0
     u = np.float64(bu[i])
     v = np.float64(bv[i])

@@ -1,15 +1,23 @@
 """The integrator: camera rays -> intersect -> shade -> film, over bands of rows.
 
 The image is cut into bands of whole rows, rendered on a thread pool (Embree
-releases the GIL while it traces, and so do most numpy kernels). Each band:
+releases the GIL while it traces, and so do numpy and the compiled kernels of
+:mod:`raycaster.kernels_numba`). Each band (:func:`_shade_rays`):
 
-1. :meth:`Camera.generate_rays` makes camera-relative rays through its samples;
+1. camera-relative rays through its samples, computed in float64 as
+   :meth:`Camera.generate_rays` does and rounded to the float32 Embree traces;
 2. :func:`trace` intersects them with Embree and builds the surface record, in
-   float64, for the lanes that hit only;
+   float64, for the lanes that hit only, moving hits on curved primitive parts
+   onto the true quadric;
 3. :func:`shade_surface` evaluates the lecture's model (:mod:`raycaster.shading`);
 4. the samples are box-filtered into the band's rows of the :class:`Frame`.
 
-:func:`shade_ray` runs the same :func:`trace` and :func:`shade_surface` on one ray.
+Each stage is a numba loop when numba is available, else numpy. With numba, a
+scene with nothing to refine runs 2-4 after Embree's query as one fused loop
+(``kernels_numba.render_band``). :func:`render` fills a whole :class:`Frame`;
+:func:`render_to_file` streams finished bands to an EXR in order.
+:func:`shade_ray` runs :func:`trace` and :func:`shade_surface` on one ray and,
+where the render would take the fused loop, takes its passes from that loop.
 """
 
 from __future__ import annotations
@@ -75,6 +83,8 @@ class PreparedScene:
         Moved into the camera-relative frame.
     triangle_counts : list of int
         Per object, after tessellation.
+    inverse : list of (4, 4) float64
+        Per object, the inverse of its transform (refinement works in object space).
     """
 
     scene: Scene
@@ -94,7 +104,6 @@ class PreparedScene:
     materials: list[Material]
     lights: list[Light]
     triangle_counts: list[int] = field(default_factory=list)
-    refine: list[bool] = field(default_factory=list)
     inverse: list[np.ndarray] = field(default_factory=list)
     _any_curved: bool | None = field(default=None, repr=False)
 
@@ -143,7 +152,7 @@ def prepare(
     materials: list[Material] = list(scene.materials.values())
     index = {name: i for i, name in enumerate(scene.materials)}
     geometries, corner_normals, flat, curved, mat_ids = [], [], [], [], []
-    offsets, counts, refine, inverse = [0], [], [], []
+    offsets, counts, inverse = [0], [], []
     default_index: int | None = None
     for obj in scene.objects:
         tris = obj.shape.tessellate(object_tolerance(scene, obj, width, height))
@@ -155,8 +164,7 @@ def prepare(
         f = tris.faces.shape[0]
         mode_flat = obj.normals == "flat" or tris.flat
         flat.append(np.full(f, mode_flat))
-        refine_obj = obj.uses_exact_surface
-        curved.append((tris.part == CURVED) & refine_obj)
+        curved.append((tris.part == CURVED) & obj.uses_exact_surface)
         if obj.material is None and tris.face_material is not None and tris.materials:
             base = len(materials)
             materials.extend(tris.materials)
@@ -174,7 +182,6 @@ def prepare(
             mat_ids.append(np.full(f, mid, np.int32))
         offsets.append(offsets[-1] + f)
         counts.append(f)
-        refine.append(refine_obj)
         inverse.append(np.linalg.inv(obj.transform))
 
     def cat(parts, shape, dtype):
@@ -204,7 +211,6 @@ def prepare(
         materials=materials,
         lights=[light.translated(-origin) for light in scene.lights],
         triangle_counts=counts,
-        refine=refine,
         inverse=inverse,
     )
 
@@ -250,7 +256,7 @@ def _unit(x: np.ndarray, fallback: np.ndarray) -> np.ndarray:
 
 
 def _surface_numpy(prep: PreparedScene, hits, origins: np.ndarray, directions: np.ndarray):
-    """The surface record in numpy: what :func:`raycaster.kernels._surface` computes in one loop."""
+    """The surface record in numpy: what ``kernels_numba.surface`` computes in one loop."""
     lanes = np.flatnonzero(hits.mask)
     o = origins[lanes].astype(np.float64)
     d = directions[lanes].astype(np.float64)
@@ -482,7 +488,7 @@ def _band_rays(prep: PreparedScene, row0: int, row1: int, samples: int, seed: in
 
 
 def _film_numpy(prep, surf, ambient, diffuse, specular, samples, count, out: Frame) -> None:
-    """Box-filter a band's samples into its pixels: what :func:`raycaster.kernels._film` does in one loop."""
+    """Box-filter a band's samples into its pixels: what ``kernels_numba.film`` does in one loop."""
     n_rays = count * samples
     _, _, w = prep.scene.camera.basis()
     cam_rel = prep.scene.camera.eye - prep.origin
@@ -786,7 +792,7 @@ def render_to_file(
     """Render straight into an image file, as :func:`render` then :func:`raycaster.write_image` would.
 
     An EXR is streamed: bands go to the file, in order, as they finish, and at
-    most a few bands per thread are held, so memory does not grow with the
+    most two bands per thread are in flight or waiting, so memory does not grow with the
     image (``docs/performance.md`` gives the bound). The file appears atomically
     and not at all on an error or Ctrl-C. Its header lacks only
     ``raycaster:render_seconds``, unknown when the header is written. A PNG
