@@ -96,21 +96,41 @@ def segments_for(radius: float, tolerance: float, *, triangle_factor: float = 2.
     return int(min(max(n, MIN_SEGMENTS), MAX_SEGMENTS))
 
 
-def _solve_nearest(a: np.ndarray, b: np.ndarray, c: np.ndarray, t_hint: np.ndarray) -> np.ndarray:
-    """The root of ``a t^2 + 2 b t + c = 0`` nearest ``t_hint``, all (n,) float64.
+def _roots(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Both roots of ``a t^2 + 2 b t + c = 0``, smaller first, all (n,) float64.
 
     Uses the cancellation-free form of the quadratic formula; a negative
     discriminant (a ray that grazes the true surface but hit an inscribed triangle
-    just inside it) is clamped to 0, the nearest real answer.
+    just inside it) is clamped to 0, the nearest real answer. A root that does not
+    exist (``a = 0`` leaves the linear root ``c / q`` alone) is NaN.
     """
     disc = np.sqrt(np.maximum(b * b - a * c, 0.0))
     q = -(b + np.copysign(disc, b))
     with np.errstate(divide="ignore", invalid="ignore"):
         t0 = q / a
         t1 = c / q
-    t0 = np.where(np.isfinite(t0), t0, t_hint)
-    t1 = np.where(np.isfinite(t1), t1, t_hint)
-    return np.where(np.abs(t0 - t_hint) <= np.abs(t1 - t_hint), t0, t1)
+    t0 = np.where(np.isfinite(t0), t0, np.nan)
+    t1 = np.where(np.isfinite(t1), t1, np.nan)
+    return np.fmin(t0, t1), np.fmax(t0, t1)
+
+
+def _first_root(
+    roots: tuple[np.ndarray, np.ndarray], on_surface: tuple[np.ndarray, np.ndarray], t_hint: np.ndarray
+) -> np.ndarray:
+    """The first root ahead of the ray (``t > 0``) that lies on the shape's surface.
+
+    That is the exact hit an analytic ray caster finds. The root nearest ``t_hint`` is
+    not: near an outline a ray can enter an inscribed triangle past the middle of its
+    exact chord, and the nearest root is then the exit, on the far side. Where no root
+    qualifies (rounding at a rim, say), the root nearest ``t_hint`` is taken instead.
+    """
+    near, far = roots
+    ok_near, ok_far = (on_surface[0] & (near > 0.0), on_surface[1] & (far > 0.0))
+    with np.errstate(invalid="ignore"):
+        closest = np.where(~(np.abs(far - t_hint) < np.abs(near - t_hint)), near, far)
+    closest = np.where(np.isnan(closest), np.where(np.isnan(near), far, near), closest)
+    closest = np.where(np.isnan(closest), t_hint, closest)
+    return np.where(ok_near, near, np.where(ok_far, far, closest))
 
 
 class Shape:
@@ -143,7 +163,8 @@ class Shape:
         Returns
         -------
         t : (n,) float64
-            Ray parameter of the exact hit nearest ``t_hint``.
+            Ray parameter of the first exact hit ahead of the ray (``t > 0``) on the
+            curved part, as an analytic ray caster finds it.
         normal : (n, 3) float64
             Unit outward normal of the exact surface there, in object space.
         """
@@ -204,7 +225,8 @@ class Sphere(Shape):
         a = np.einsum("ij,ij->i", directions, directions)
         b = np.einsum("ij,ij->i", oc, directions)
         c = np.einsum("ij,ij->i", oc, oc) - self.radius**2
-        t = _solve_nearest(a, b, c, t_hint)
+        roots = _roots(a, b, c)
+        t = _first_root(roots, (np.isfinite(roots[0]), np.isfinite(roots[1])), t_hint)
         n = (oc + t[:, None] * directions) / self.radius
         n /= np.linalg.norm(n, axis=1, keepdims=True)
         return t, n
@@ -354,7 +376,15 @@ class Cylinder(Shape):
         qa = np.einsum("ij,ij->i", dp, dp)
         qb = np.einsum("ij,ij->i", op, dp)
         qc = np.einsum("ij,ij->i", op, op) - self.radius**2
-        t = _solve_nearest(qa, qb, qc, t_hint)
+        roots = _roots(qa, qb, qc)
+        # Capped, the solid is closed: a ray from outside meets the side where it enters
+        # the infinite cylinder (just beyond an end only through the sliver between the
+        # cap's triangles and the true rim, and that root is the nearest one), so every
+        # root counts. An open tube is also entered through its ends, and then only the
+        # roots between base and top are on its surface.
+        oy, dy, height = oc @ a, directions @ a, np.linalg.norm(self.top - self.base)
+        on_surface = tuple(self.capped | ((oy + r * dy >= 0.0) & (oy + r * dy <= height)) for r in roots)
+        t = _first_root(roots, on_surface, t_hint)
         n = op + t[:, None] * dp
         n /= np.linalg.norm(n, axis=1, keepdims=True)
         return t, n
@@ -427,7 +457,12 @@ class Cone(Shape):
         qa = np.einsum("ij,ij->i", dp, dp) - k * dy * dy
         qb = np.einsum("ij,ij->i", op, dp) - k * oy * dy
         qc = np.einsum("ij,ij->i", op, op) - k * oy * oy
-        t = _solve_nearest(qa, qb, qc, t_hint)
+        roots = _roots(qa, qb, qc)
+        # The quadric's second nappe, beyond the apex (y > 0), is no part of the cone;
+        # without its base cap the cone also ends at the base (y = -h).
+        low = -np.inf if self.capped else -h
+        on_surface = tuple((y <= 0.0) & (y >= low) for y in (oy + r * dy for r in roots))
+        t = _first_root(roots, on_surface, t_hint)
         p = op + t[:, None] * dp
         length = np.linalg.norm(p, axis=1, keepdims=True)
         radial = np.divide(p, length, out=np.zeros_like(p), where=length > 0)

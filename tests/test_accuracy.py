@@ -133,6 +133,85 @@ def test_reference_transform_ellipsoid():
     np.testing.assert_allclose(n, [0, 1, 0], atol=1e-12)
 
 
+# --- Refinement onto the exact surface -------------------------------------------------------
+
+REFINED_SHAPES = {
+    "sphere": Sphere(radius=1.0),
+    "cylinder": Cylinder(base=(0, -1, 0), top=(0, 1, 0), radius=1.0),
+    "open-cylinder": Cylinder(base=(0, -1, 0), top=(0, 1, 0), radius=1.0, capped=False),
+    "cone": Cone(base=(0, -1, 0), apex=(0, 1, 0), radius=1.0),
+    "open-cone": Cone(base=(0, -1, 0), apex=(0, 1, 0), radius=1.0, capped=False),
+}
+
+
+def _refined_side_hits(shape):
+    """Trace 40 000 rays at a coarsely tessellated ``shape`` (16 px at 64 x 64, so the band
+    between triangles and true surface is wide) and the analytic reference at the same rays.
+    Returns the hits of curved triangles where the reference also hits the side, and their
+    reference distances and ray directions."""
+    from raycaster.render import trace
+
+    scene = Scene(
+        image=raycaster.ImageSettings(width=64, height=64, tessellation_tolerance=16.0),
+        camera=Camera(eye=(0.5, 1.5, 4.0), look_at=(0, 0, 0), fov_deg=40),
+        objects=[SceneObject(shape)],
+    )
+    prep = raycaster.prepare(scene)
+    target = np.random.default_rng(7).uniform(-1.2, 1.2, size=(40000, 3))
+    d = target - scene.camera.eye
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    o = np.zeros_like(d)  # relative to the eye, as the renderer traces
+    surf = trace(prep, o, d)
+    ref = intersect(scene, o, d, frame_origin=scene.camera.eye)
+    curved = prep.curved[prep.offsets[surf.obj] + surf.triangle]
+    side = curved & (ref.part[surf.lanes] == SIDE)
+    assert side.sum() > 10000
+    return surf.t[side], surf.normal[side], ref.t[surf.lanes][side], d[surf.lanes][side]
+
+
+@pytest.mark.parametrize("name", REFINED_SHAPES)
+def test_refined_hit_is_the_first_exact_crossing(name):
+    """Near an outline a ray can enter a triangle past the middle of its exact chord, so
+    the root nearest the triangle hit is then the exit, on the far side. The refined hit
+    must be where the ray first meets the true surface, as the analytic reference has it
+    (tested against hand-derived hits above); for a cone never on the second nappe."""
+    t, _, t_ref, _ = _refined_side_hits(REFINED_SHAPES[name])
+    np.testing.assert_allclose(t, t_ref, rtol=1e-9, atol=1e-9)
+
+
+def test_refine_a_ray_parallel_to_a_cone_generator():
+    """Parallel to a generator the cone's quadratic has a = 0: one root, the linear one.
+    Cone of half-angle 45 degrees (base radius 1 at y = 0, apex at y = 1), ray
+    (0, 1, -0.5) + t (0, -1, 1): z^2 = (1 - y)^2 gives (t - 0.5)^2 = t^2, so t = 0.25 at
+    (0, 0.75, -0.25), normal along h radial + r axis = (0, 1, -1) / sqrt 2. The triangle
+    hit (t_hint) lies a little past it; it must not be returned as it is."""
+    cone = Cone(base=(0, 0, 0), apex=(0, 1, 0), radius=1.0)
+    t, n = cone.refine(np.array([[0.0, 1.0, -0.5]]), np.array([[0.0, -1.0, 1.0]]), np.array([0.26]))
+    assert t[0] == pytest.approx(0.25, abs=1e-15)
+    np.testing.assert_allclose(n[0], np.array([0.0, 1.0, -1.0]) / math.sqrt(2), atol=1e-15)
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
+        pytest.param(
+            name,
+            marks=pytest.mark.xfail(
+                reason="render._refine_curved turns the refined normal by the triangle's facing; a ray "
+                "through the sliver at an open end meets a triangle's front but the tube's inner wall"
+            ),
+        )
+        if name == "open-cylinder"
+        else name
+        for name in REFINED_SHAPES
+    ],
+)
+def test_refined_normals_face_the_viewer(name):
+    _, n, _, d = _refined_side_hits(REFINED_SHAPES[name])
+    facing = np.einsum("ij,ij->i", n, d)
+    assert facing.max() <= 1e-9, f"{int((facing > 1e-9).sum())} refined normals face away from the viewer"
+
+
 # --- Whole images against the reference -------------------------------------------------------
 
 TARGET_SCENES = [
