@@ -136,7 +136,7 @@ def _render(args: argparse.Namespace) -> int:
     from .render import default_threads, render, render_to_file
 
     scene_path = Path(args.scene)
-    out = Path(args.output) if args.output else Path.cwd() / f"{scene_path.stem}.exr"
+    out = Path(args.output) if args.output is not None else Path.cwd() / f"{scene_path.stem}.exr"
     if output_format(out) == "exr" and args.pass_name != "beauty":  # fail before spending time rendering
         from .film import OutputError
 
@@ -202,7 +202,7 @@ def _diff(args: argparse.Namespace) -> int:
         from .errors import SceneError
 
         raise SceneError("--channels: expected channel names such as R,G,B")
-    if args.output:
+    if args.output is not None:
         from .film import output_format
 
         output_format(args.output)  # a bad extension fails before the comparison
@@ -212,7 +212,7 @@ def _diff(args: argparse.Namespace) -> int:
         "hard_fail": imagediff.DEFAULT_HARD_FAIL if args.hardfail is None else args.hardfail,
     }
     result, difference = imagediff.compare_files(args.a, args.b, channels=channels, **thresholds)
-    if args.output:
+    if args.output is not None:
         imagediff.write_difference(args.output, difference, channels)
     if args.json:
         data = {k: (None if isinstance(v, float) and v != v else v) for k, v in result.as_dict().items()}

@@ -193,3 +193,20 @@ def test_extreme_exposure_saturates_or_blackens_quietly(tmp_path, ev):
     expected = (linear > 0).astype(np.float32) if not ev.startswith("-") else np.zeros_like(linear)
     assert (linear > 0).any() and (linear == 0).any()
     np.testing.assert_array_equal(got, expected)
+
+
+def test_empty_output_name_is_an_error_not_the_default(tmp_path):
+    # "-o ''" names no file: before the fix render fell back to <scene stem>.exr
+    # and diff silently wrote no difference image.
+    proc = run("render", str(LECTURE), "-o", "", "--width", "8", "--height", "4", "-q", cwd=tmp_path)
+    assert proc.returncode == 2
+    assert proc.stderr.startswith("error: ") and "unknown output extension" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert list(tmp_path.iterdir()) == []
+    image = tmp_path / "a.exr"
+    assert run("render", str(LECTURE), "-o", str(image), "--width", "8", "--height", "4", "-q").returncode == 0
+    proc = run("diff", str(image), str(image), "-o", "", cwd=tmp_path)
+    assert proc.returncode == 2
+    assert proc.stderr.startswith("error: ") and "unknown output extension" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert [p.name for p in tmp_path.iterdir()] == ["a.exr"]
