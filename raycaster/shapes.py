@@ -189,7 +189,10 @@ class Sphere(Shape):
 
     def tessellate(self, tolerance: float) -> TriangleSet:
         n_lon = segments_for(self.radius, tolerance, triangle_factor=math.sqrt(2.0))
-        n_lat = max(n_lon // 2, 4)
+        # Latitude steps pi / n_lat no longer than the longitude steps 2 pi / n_lon: the
+        # triangle factor assumes square quads, and n_lon // 2 for an odd n_lon made them
+        # taller than wide (gaps up to 8 % over the tolerance).
+        n_lat = max(math.ceil(n_lon / 2), 4)
         # Rings of latitude between the poles; the poles themselves are single
         # vertices joined to the first and last ring by fans (no degenerate quads).
         theta = np.linspace(0.0, np.pi, n_lat + 1)[1:-1]

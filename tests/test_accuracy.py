@@ -21,7 +21,7 @@ import raycaster
 from raycaster import Box, Camera, Cone, Cylinder, Plane, Scene, SceneObject, Sphere
 from raycaster.reference import CAP_BASE, CAP_TOP, SIDE, intersect
 from raycaster.scene import object_tolerance
-from raycaster.shapes import CURVED
+from raycaster.shapes import CURVED, segments_for
 from raycaster.transform import max_scale, rotate, scale, transform_points, translate
 
 
@@ -291,6 +291,22 @@ def _gap_to_surface(shape, p: np.ndarray) -> np.ndarray:
     # Cone: the gap along the radial direction times the cosine of the half-angle.
     h, r = shape.height, shape.radius
     return (r * (h - y) / h - radial) * h / math.hypot(h, r)
+
+
+def test_sphere_gap_stays_below_tolerance_for_odd_segment_counts():
+    """Every triangle of a unit sphere lies within the tolerance of it, whatever the
+    segment count's parity. A triangle's vertices are on the sphere, so its largest gap
+    is at most 1 - (distance from the centre to its plane)."""
+    counts = set()
+    for tol in np.geomspace(0.005, 0.3, 120):
+        tris = Sphere(radius=1.0).tessellate(tol)
+        a, b, c = (tris.vertices[tris.faces[:, k]] for k in range(3))
+        normal = np.cross(b - a, c - a)
+        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+        gap = 1.0 - np.abs(np.einsum("ij,ij->i", normal, a))
+        assert gap.max() <= tol, (tol, gap.max() / tol)
+        counts.add(segments_for(1.0, tol, triangle_factor=math.sqrt(2.0)) % 2)
+    assert counts == {0, 1}
 
 
 @pytest.mark.parametrize("tolerance_px", [1.0, 0.25, 0.05])
