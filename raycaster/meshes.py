@@ -25,27 +25,75 @@ CREASE_ANGLE_DEG = 30.0
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".off", ".gltf", ".glb")
 
 
+def _positions(vertices: np.ndarray) -> np.ndarray:
+    """(V,) int: one id per distinct vertex position, so that repeated positions are one vertex.
+
+    An STL repeats every corner for each triangle, and trimesh splits an OBJ's
+    vertices at its texture seams (one copy per ``v/vt`` pair): by index, such a
+    surface is in pieces, though it is one surface.
+    """
+    _, ids = np.unique(vertices, axis=0, return_inverse=True)
+    return ids.reshape(-1)
+
+
 def _smooth_normals(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Vertex normals that average across soft edges and split at creases.
 
-    Returns possibly split ``(vertices, faces, normals)``.
-    """
-    import trimesh
+    Around each vertex position, the corners of faces that are joined through
+    edges whose faces meet at less than :data:`CREASE_ANGLE_DEG` share one normal:
+    the corner-angle weighted mean of those faces' normals (as trimesh's
+    ``vertex_normals`` weights them). Each such fan becomes a vertex of its own,
+    so a crease stays sharp along its whole length, even where the surface joins
+    up round it. Positions, not indices, decide which faces meet (:func:`_positions`).
 
-    mesh = trimesh.Trimesh(vertices, faces, process=False)
-    angle = np.radians(CREASE_ANGLE_DEG)
-    if len(mesh.face_adjacency) and not np.any(mesh.face_adjacency_angles < angle):
-        # Every edge is a crease (a tetrahedron, say). smooth_shade then returns the
-        # mesh unsplit, which would average normals across all those creases.
-        mesh.unmerge_vertices()
-        smooth = mesh
-    else:
-        smooth = trimesh.graph.smooth_shade(mesh, angle=angle, facet_minarea=None)
-    return (
-        np.asarray(smooth.vertices, dtype=np.float64),
-        np.asarray(smooth.faces, dtype=np.int64),
-        np.asarray(smooth.vertex_normals, dtype=np.float64),
-    )
+    Returns
+    -------
+    vertices : (V', 3) float64
+    faces : (F, 3) int64
+        The same faces in the same order, on the split vertices.
+    normals : (V', 3) float64
+        Unit normals (zero where a fan's faces cancel).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    count = faces.shape[0]
+    if count == 0:
+        return vertices[:0], faces, vertices[:0]
+    tri = vertices[faces]  # (F, 3 corners, 3)
+    face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(face_n, axis=1, keepdims=True)
+    face_n = np.divide(face_n, length, out=np.zeros_like(face_n), where=length > 0)
+    to_next, to_prev = np.roll(tri, -1, axis=1) - tri, np.roll(tri, 1, axis=1) - tri
+    angle = np.arctan2(np.linalg.norm(np.cross(to_next, to_prev), axis=2), np.sum(to_next * to_prev, axis=2))
+    # Edge k of a face runs from its corner k to corner k + 1, between two positions.
+    pos = _positions(vertices)[faces]
+    corner = np.arange(3 * count).reshape(count, 3)
+    a, b = pos, np.roll(pos, -1, axis=1)
+    ca, cb = corner, np.roll(corner, -1, axis=1)
+    swap = a > b
+    lo, hi = np.where(swap, b, a).ravel(), np.where(swap, a, b).ravel()
+    c_lo, c_hi = np.where(swap, cb, ca).ravel(), np.where(swap, ca, cb).ravel()
+    face = np.repeat(np.arange(count), 3)
+    order = np.lexsort((hi, lo))
+    lo, hi, c_lo, c_hi, face = lo[order], hi[order], c_lo[order], c_hi[order], face[order]
+    # Faces on one edge are neighbours in this order; a soft edge joins their corners at each end.
+    pair = (lo[1:] == lo[:-1]) & (hi[1:] == hi[:-1])
+    soft = np.zeros_like(pair)
+    soft[pair] = np.sum(face_n[face[:-1][pair]] * face_n[face[1:][pair]], axis=1) > np.cos(np.radians(CREASE_ANGLE_DEG))
+    i = np.concatenate([c_lo[:-1][soft], c_hi[:-1][soft]])
+    j = np.concatenate([c_lo[1:][soft], c_hi[1:][soft]])
+    graph = coo_matrix((np.ones(i.size, dtype=np.int8), (i, j)), shape=(3 * count, 3 * count))
+    fans, fan = connected_components(graph, directed=False)
+    weighted = (face_n[:, None, :] * angle[..., None]).reshape(-1, 3)
+    normals = np.stack([np.bincount(fan, weights=weighted[:, k], minlength=fans) for k in range(3)], axis=1)
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    normals = np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
+    out_vertices = np.empty((fans, 3))
+    out_vertices[fan] = tri.reshape(-1, 3)
+    return out_vertices, fan.astype(np.int64).reshape(count, 3), normals
 
 
 def _obj_resolver(path: Path, where: str):
@@ -147,8 +195,9 @@ def validate_triangles(vertices: np.ndarray, faces: np.ndarray, where: str) -> n
     tri = vertices[faces]
     area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
     keep = area2 > 0
-    # The same three vertices twice would be hit twice at the same t; keep one.
-    key = np.sort(faces, axis=1)
+    # The same three corners twice (in either winding, and by position, since an
+    # STL repeats positions) would be hit twice at the same t; keep one.
+    key = np.sort(_positions(vertices)[faces], axis=1)
     _, first = np.unique(key, axis=0, return_index=True)
     unique = np.zeros(faces.shape[0], dtype=bool)
     unique[first] = True

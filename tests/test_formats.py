@@ -9,6 +9,7 @@ mappings in docs/formats.md, worked out in the test, not from the code under tes
 from __future__ import annotations
 
 import math
+import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -302,6 +303,121 @@ def test_cornell_box_spheres_keep_ks_and_ns(shared_data):
     assert by_name["rightSphere"].specular.tolist() == [0.3, 0.3, 0.3]
     assert by_name["rightSphere"].shininess == 200.0
     assert by_name["rightWall"].diffuse.tolist() == [0.161, 0.133, 0.427]
+
+
+# -- computed normals (normals = "auto" for a file without any) ----------------------------
+
+
+def uv_sphere(rows: int = 24, cols: int = 48) -> tuple[np.ndarray, np.ndarray]:
+    """A unit sphere from latitude and longitude lines: (V, 3) vertices, (F, 3) faces, outward."""
+    theta = np.linspace(0.0, np.pi, rows + 1)[1:-1]
+    phi = np.linspace(0.0, 2 * np.pi, cols, endpoint=False)
+    t, p = np.meshgrid(theta, phi, indexing="ij")
+    ring = np.stack([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)], axis=-1).reshape(-1, 3)
+    vertices = np.vstack([[0.0, 0.0, 1.0], ring, [0.0, 0.0, -1.0]])
+    south = len(vertices) - 1
+    faces = []
+    for j in range(cols):
+        k = (j + 1) % cols
+        faces.append([0, 1 + j, 1 + k])
+        faces.append([south, 1 + (rows - 2) * cols + k, 1 + (rows - 2) * cols + j])
+        for i in range(rows - 2):
+            a, b = 1 + i * cols + j, 1 + i * cols + k
+            faces += [[a, a + cols, b + cols], [a, b + cols, b]]
+    return vertices, np.array(faces)
+
+
+def write_binary_stl(path: Path, triangles: np.ndarray) -> Path:
+    """(F, 3, 3) corner positions as a binary STL (normals left zero, as the format allows)."""
+    records = b"".join(struct.pack("<12fH", *([0.0] * 3), *t.ravel().tolist(), 0) for t in triangles)
+    path.write_bytes(b"\0" * 80 + struct.pack("<I", len(triangles)) + records)
+    return path
+
+
+def radial_agreement(tris) -> float:
+    """The smallest cosine between a vertex normal and the direction from the origin to the vertex."""
+    radial = tris.vertices / np.linalg.norm(tris.vertices, axis=1, keepdims=True)
+    return float(np.min(np.sum(tris.normals * radial, axis=1)))
+
+
+def test_stl_without_normals_is_smoothed_across_its_repeated_vertices(tmp_path):
+    # An STL repeats each corner's position for every triangle that has it. A
+    # sphere's smooth normals are close to the radial direction (within 1 degree
+    # for 24 x 48 facets, cos 1 deg = 0.99985); a flat facet's normal is up to
+    # half a facet (3.75 degrees, cos = 0.9979) off it at its corners.
+    vertices, faces = uv_sphere()
+    tris = load_mesh(write_binary_stl(tmp_path / "ball.stl", vertices[faces]))
+    assert tris.triangle_count == len(faces)
+    assert radial_agreement(tris) > math.cos(math.radians(1.0))
+
+
+def test_stl_drops_a_triangle_repeated_in_either_winding(tmp_path):
+    vertices, faces = uv_sphere(6, 8)
+    corners = vertices[faces]
+    repeated = np.concatenate([corners, corners[:3], corners[3:5, ::-1]])
+    assert load_mesh(write_binary_stl(tmp_path / "twice.stl", repeated)).triangle_count == len(faces)
+
+
+def test_obj_texture_seams_do_not_split_smooth_normals(tmp_path):
+    # trimesh gives a vertex one copy per distinct (v, vt) pair, so a texture
+    # seam (here the meridian phi = 0, whose vertices take u = 0 on one side and
+    # u = 1 on the other) repeats positions: the normals must still be smooth there.
+    vertices, faces = uv_sphere()
+    cols = 48
+    lines = [f"v {x!r} {y!r} {z!r}" for x, y, z in vertices.tolist()]
+    lines += ["vt 0 0", "vt 1 0"]  # u = 0 and u = 1
+    for face in faces:
+        # A face touching the seam from the phi < 2 pi side uses u = 1 for its seam vertices.
+        last_column = any(0 < v < len(vertices) - 1 and (v - 1) % cols == cols - 1 for v in face)
+        words = []
+        for v in face:
+            on_seam = 0 < v < len(vertices) - 1 and (v - 1) % cols == 0
+            words.append(f"{v + 1}/{2 if on_seam and last_column else 1}")
+        lines.append("f " + " ".join(words))
+    obj = tmp_path / "globe.obj"
+    obj.write_text("\n".join(lines) + "\n")
+    tris = load_mesh(obj)
+    assert radial_agreement(tris) > math.cos(math.radians(1.0))
+
+
+def test_a_crease_stays_sharp_where_the_surface_goes_round_it(tmp_path):
+    # A teardrop prism: a tube round an arc of a unit circle, closed by a sharp
+    # corner at (1.6, 0). Every side face is joined to every other through the
+    # smooth edges round the back, but the faces on either side of the corner
+    # meet at about 112 degrees (> 30), so along that edge each keeps its own
+    # (plane) normal; averaged, the corner would face +x.
+    angles = np.radians(np.linspace(30, 330, 21))
+    ring = np.vstack([np.c_[np.cos(angles), np.sin(angles)], [[1.6, 0.0]]])
+    n = len(ring)
+    lines = [f"v {x!r} {y!r} {z}" for z in (0, 1) for x, y in ring.tolist()]
+    for i in range(n):
+        j = (i + 1) % n
+        lines += [f"f {i + 1} {j + 1} {n + j + 1}", f"f {i + 1} {n + j + 1} {n + i + 1}"]
+    obj = tmp_path / "teardrop.obj"
+    obj.write_text("\n".join(lines) + "\n")
+    tris = load_mesh(obj)
+    corner = np.all(np.isclose(tris.vertices, [1.6, 0.0, 0.0]), axis=1)
+    checked = 0
+    for face in tris.faces:
+        p = tris.vertices[face]
+        plane = np.cross(p[1] - p[0], p[2] - p[0])
+        plane /= np.linalg.norm(plane)
+        for k in np.flatnonzero(corner[face]):
+            np.testing.assert_allclose(tris.normals[face[k]], plane, atol=1e-9)
+            checked += 1
+    assert checked == 3  # the corner is in one triangle of one side strip and two of the other
+
+
+def test_a_cube_without_normals_keeps_every_edge_sharp(tmp_path):
+    # Every edge of a cube is a 90 degree crease: each face keeps its own normal.
+    v = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], dtype=float)
+    quads = [[0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1], [2, 3, 7, 6], [0, 2, 6, 4], [1, 5, 7, 3]]
+    triangles = np.array([v[[q[0], q[1], q[2]]] for q in quads] + [v[[q[0], q[2], q[3]]] for q in quads])
+    tris = load_mesh(write_binary_stl(tmp_path / "cube.stl", triangles))
+    for face in tris.faces:
+        p = tris.vertices[face]
+        plane = np.cross(p[1] - p[0], p[2] - p[0])
+        np.testing.assert_allclose(tris.normals[face], np.tile(plane / np.linalg.norm(plane), (3, 1)), atol=1e-12)
 
 
 # -- glTF -------------------------------------------------------------------------------
