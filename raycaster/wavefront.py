@@ -182,7 +182,7 @@ def parse_mtl(text: str, label: str = "mtl") -> dict[str, MtlEntry]:
                 raise SceneError(f"{where}: {key}: expected one number, got {' '.join(words)!r}")
             current.ns = values[0]
         elif low == "illum":
-            if len(words) != 1 or not re.fullmatch(r"\d+", words[0]):
+            if len(words) != 1 or not re.fullmatch(r"\d+", words[0]) or int(words[0]) > 10:
                 raise SceneError(f"{where}: {key}: expected a whole number 0..10, got {' '.join(words)!r}")
             current.illum = int(words[0])
         elif key not in current.ignored:

@@ -127,6 +127,7 @@ def test_mtl_xyz_colour_is_converted_to_linear_rgb():
         ("Ka nan 0 0", "finite"),
         ("Ns 10 20", "expected one number"),
         ("illum two", "whole number"),
+        ("illum 11", "0..10"),  # the MTL standard defines illum 0 to 10
         ("Ks spectral metal.rfl", "spectral"),
     ],
 )
