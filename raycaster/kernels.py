@@ -43,7 +43,7 @@ _tried = False
 
 def enabled() -> bool:
     """Whether the compiled path is wanted (``RAYCASTER_NUMBA=0`` turns it off)."""
-    return os.environ.get("RAYCASTER_NUMBA", "1").strip() not in ("0", "false", "no", "off")
+    return os.environ.get("RAYCASTER_NUMBA", "1").strip().lower() not in ("0", "false", "no", "off")
 
 
 def get():

@@ -193,3 +193,11 @@ def test_png_through_render_to_file_equals_write_image(tmp_path):
     a = oiio.ImageBuf(str(tmp_path / "a.png")).get_pixels(oiio.UINT8)
     b = oiio.ImageBuf(str(tmp_path / "b.png")).get_pixels(oiio.UINT8)
     np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("value", ["0", "false", "False", "OFF", " no "])
+def test_numba_switch_reads_any_spelling_of_off(value, monkeypatch):
+    # RAYCASTER_NUMBA=False (or OFF) used to leave the compiled path on.
+    monkeypatch.setenv("RAYCASTER_NUMBA", value)
+    assert not kernels.enabled()
+    assert kernels.get() is None
