@@ -150,20 +150,26 @@ def test_reused_prepared_scene_skips_prepare_and_gives_the_same_frame(monkeypatc
         np.testing.assert_array_equal(getattr(first, name), getattr(again, name))
 
 
+@pytest.mark.parametrize(("name", "samples"), [("lecture", 1), ("mesh", 3)])  # unfused and fused bands
 @pytest.mark.parametrize("threads", [1, 2])
-def test_streamed_exr_equals_in_memory_exr(tmp_path, threads, monkeypatch):
+def test_streamed_exr_equals_in_memory_exr(tmp_path, threads, name, samples, monkeypatch):
     import OpenImageIO as oiio
 
     # Small bands so that the stream really is many bands.
     monkeypatch.setattr(render_module, "BAND_PIXELS", 300)
-    scene = load("lecture")
-    streamed = render_module.render_to_file(scene, tmp_path / "s.exr", 100, 37, 1, threads)
-    frame = raycaster.render(scene, 100, 37, 1, threads)
+    scene = load(name)
+    streamed = render_module.render_to_file(scene, tmp_path / "s.exr", 100, 37, samples, threads)
+    frame = raycaster.render(scene, 100, 37, samples, threads)
     raycaster.write_image(frame, tmp_path / "m.exr")
     a, b = oiio.ImageInput.open(str(streamed)), oiio.ImageInput.open(str(tmp_path / "m.exr"))
     try:
-        assert a.spec().channelnames == b.spec().channelnames
-        assert a.spec().getattribute("worldtocamera") == b.spec().getattribute("worldtocamera")
+        sa, sb = a.spec(), b.spec()
+        assert sa.channelnames == sb.channelnames
+        assert (sa.format, sa.alpha_channel, sa.z_channel) == (sb.format, sb.alpha_channel, sb.z_channel)
+        # The same header but for what only the in-memory frame knows (and the clock).
+        header = {x.name: x.value for x in sb.extra_attribs if x.name not in ("DateTime", "raycaster:render_seconds")}
+        assert {x.name: x.value for x in sa.extra_attribs if x.name != "DateTime"} == header
+        assert "worldToCamera" in header and "worldToScreen" in header
         np.testing.assert_array_equal(a.read_image(oiio.FLOAT), b.read_image(oiio.FLOAT))
     finally:
         a.close()
