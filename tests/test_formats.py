@@ -296,6 +296,55 @@ def test_cornell_box_mtl_values(shared_data):
     np.testing.assert_allclose(hi, [1.0, 1.99, 0.99])
 
 
+def test_cornell_box_groups_shade_their_own_faces(shared_data):
+    # Where each usemtl group lies, from the OBJ's own coordinates: the red left
+    # wall at x = -1 (-0.99 .. -1.02), the green right wall at x = 1, the white
+    # floor at y = 0, the ceiling at y = 1.99, the back wall at z = -1.04, the
+    # light panel at y = 1.98; of the two boxes inside, only the tall one reaches
+    # above y = 0.6 (to 1.2).
+    tris = load_mesh(shared_data / "cornell-box" / "CornellBox-Original.obj")
+    corners = tris.vertices[tris.faces]
+    centroids = corners.mean(axis=1)
+    top = dict(zip(map(tuple, centroids.tolist()), corners[:, :, 1].max(axis=1), strict=True))
+
+    def where(c) -> str:
+        x, y, z = c
+        if x < -0.98:
+            return "leftWall"
+        if x > 0.999:
+            return "rightWall"
+        if abs(y - 1.98) < 1e-6:
+            return "light"
+        if abs(y - 1.99) < 1e-6:
+            return "ceiling"
+        if abs(z + 1.04) < 1e-6:
+            return "backWall"
+        if abs(y) < 1e-6:
+            return "floor"
+        return "tallBox" if top[tuple(c)] > 1.0 else "shortBox"
+
+    named = [tris.materials[int(k)].name for k in tris.face_material]
+    assert named == [where(c) for c in centroids.tolist()]
+    by_name = {m.name: m for m in tris.materials}
+    for k, c in zip(tris.face_material, centroids.tolist(), strict=True):
+        if where(c) == "leftWall":
+            assert tris.materials[int(k)].diffuse.tolist() == [0.63, 0.065, 0.05]  # Kd of leftWall
+    assert by_name["rightWall"].diffuse.tolist() == [0.14, 0.45, 0.091]
+
+
+def test_cornell_box_spheres_keep_their_file_normals(shared_data):
+    # CornellBox-Sphere.obj gives every sphere vertex a vn: kept, they point out
+    # of the sphere (within the file's 4 decimals).
+    tris = load_mesh(shared_data / "cornell-box" / "CornellBox-Sphere.obj")
+    for name in ("leftSphere", "rightSphere"):
+        k = next(i for i, m in enumerate(tris.materials) if m.name == name)
+        used = np.unique(tris.faces[tris.face_material == k])
+        v = tris.vertices[used]
+        centre = (v.min(axis=0) + v.max(axis=0)) / 2
+        radial = (v - centre) / np.linalg.norm(v - centre, axis=1, keepdims=True)
+        assert np.min(np.sum(tris.normals[used] * radial, axis=1)) > 0.9999
+
+
 def test_cornell_box_spheres_keep_ks_and_ns(shared_data):
     tris = load_mesh(shared_data / "cornell-box" / "CornellBox-Sphere.obj")
     by_name = {m.name: m for m in tris.materials}
