@@ -111,6 +111,25 @@ def output_format(path: str | os.PathLike) -> str:
     return FORMATS[suffix]
 
 
+def check_output(path: str | os.PathLike, pass_name: str = "beauty") -> str:
+    """The format of ``path`` (as :func:`output_format`), once it is known writable in principle.
+
+    Raises :class:`OutputError` for an unknown ending, an unknown ``pass_name``
+    or a directory that does not exist: what can be known before rendering.
+    """
+    fmt = output_format(path)
+    if pass_name not in PASSES:
+        raise OutputError(f"--pass: unknown pass {pass_name!r}; use one of {', '.join(PASSES)}")
+    directory = _directory(Path(path))
+    if not directory.is_dir():
+        raise OutputError(f"{path}: the output directory {directory} does not exist")
+    return fmt
+
+
+def _directory(path: Path) -> Path:
+    return path.parent if str(path.parent) else Path(".")
+
+
 def pass_image(frame: Frame, name: str, exposure: float = 0.0) -> np.ndarray:
     """One pass as a displayable (H, W, 3) float32 image in [0, 1], display-encoded.
 
@@ -196,7 +215,7 @@ class AtomicOutput:
         self.tmp: Path | None = None
 
     def __enter__(self) -> Path:
-        directory = self.path.parent if str(self.path.parent) else Path(".")
+        directory = _directory(self.path)
         if not directory.is_dir():
             raise OutputError(f"{self.path}: the output directory {directory} does not exist")
         try:

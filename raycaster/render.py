@@ -797,7 +797,8 @@ def render_to_file(
     and not at all on an error or Ctrl-C. Its header lacks only
     ``raycaster:render_seconds``, unknown when the header is written. A PNG
     needs the whole pass (the depth pass is scaled by its range), so it is
-    rendered in memory and written as :func:`raycaster.write_image` does.
+    rendered in memory and written as :func:`raycaster.write_image` does. An
+    unknown ending or pass, or a missing directory, is refused before any work.
 
     Returns
     -------
@@ -809,9 +810,9 @@ def render_to_file(
     >>> from raycaster.render import render_to_file  # doctest: +SKIP
     >>> render_to_file(raycaster.load_scene("scenes/lecture.toml"), "big.exr", 8192, 3072)  # doctest: +SKIP
     """
-    from .film import AtomicOutput, StreamingEXR, output_format, write_image
+    from .film import AtomicOutput, StreamingEXR, check_output, write_image
 
-    if output_format(path) != "exr":
+    if check_output(path, pass_name) != "exr":  # before any work
         frame = render(scene, width, height, samples, threads, prepared=prepared, progress=progress, cancel=cancel)
         return write_image(frame, path, exposure=exposure, pass_name=pass_name)
     width, height, samples, threads = _settings(scene, prepared, width, height, samples, threads)

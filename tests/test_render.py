@@ -152,3 +152,24 @@ def test_zero_or_negative_sizes_are_errors_not_the_scene_defaults(tmp_path, size
         render_to_file(scene, tmp_path / "x.exr", *size)
     assert list(tmp_path.iterdir()) == []
     assert raycaster.render(scene, None, None, None, None).color.shape == (4, 8, 3)
+
+
+@pytest.mark.parametrize(("name", "pass_name", "message"), [
+    ("x.png", "dept", "unknown pass 'dept'"),
+    ("x.exr", "dept", "unknown pass 'dept'"),
+    ("no/such/x.png", "beauty", "does not exist"),
+    ("no/such/x.exr", "beauty", "does not exist"),
+])  # fmt: skip
+def test_render_to_file_refuses_a_bad_output_before_any_work(tmp_path, monkeypatch, name, pass_name, message):
+    # Before the fix a PNG's unknown pass (or missing directory) was found only
+    # after the whole render, and an EXR's unknown pass was not found at all.
+    import sys
+
+    from raycaster.render import render_to_file
+
+    render_module = sys.modules["raycaster.render"]
+    monkeypatch.setattr(render_module, "prepare", lambda *a, **k: pytest.fail("prepare() ran"))
+    scene = Scene(image=ImageSettings(width=8, height=4))
+    with pytest.raises(raycaster.SceneError, match=message):
+        render_to_file(scene, tmp_path / name, pass_name=pass_name)
+    assert list(tmp_path.iterdir()) == []
