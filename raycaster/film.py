@@ -164,7 +164,9 @@ def encode_srgb(linear: np.ndarray, exposure: float = 0.0) -> np.ndarray:
     gain = 2.0 ** min(max(float(exposure), -1000.0), 1000.0)
     with np.errstate(over="ignore"):  # a product past float64's range saturates to 1 below
         exposed = np.asarray(linear, np.float64) * gain
-    exposed = np.clip(np.nan_to_num(exposed), 0.0, 1.0).astype(np.float32)
+    # In place: one float64 copy of the pass at a time, as much as the float32 chain it replaces.
+    np.nan_to_num(exposed, copy=False)
+    exposed = np.clip(exposed, 0.0, 1.0, out=exposed).astype(np.float32)
     h, w, c = exposed.shape
     buf = oiio.ImageBuf(oiio.ImageSpec(w, h, c, oiio.FLOAT))
     buf.set_pixels(oiio.ROI(0, w, 0, h, 0, 1, 0, c), exposed)
