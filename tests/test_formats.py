@@ -850,6 +850,31 @@ def test_cameras_gltf(shared_data):
     assert frame.alpha.any() and not frame.alpha.all()  # the quad, and space around it
 
 
+def test_cameras_gltf_frames_the_quad_where_its_cameras_see_it(shared_data):
+    # The quad is the unit square of z = 0 turned -45 degrees about x (rotation
+    # (-0.383, 0, 0, 0.92375)): (x, y, 0) -> (x, y cos 45, -y sin 45). Both
+    # cameras sit at (0.5, 0.5, 3) looking down -z; 48 x 48 pixels.
+    path = shared_data / "gltf" / "cameras" / "Cameras.gltf"
+    c = math.cos(math.radians(45))
+
+    def covered(scene):
+        frame = raycaster.render(scene, 48, 48, threads=1)
+        rows, cols = np.nonzero(frame.alpha > 0)
+        return rows.min(), rows.max(), cols.min(), cols.max()
+
+    # Orthographic, xmag = ymag = 1: the window is x, y in [-0.5, 1.5], 24 pixels
+    # a unit. x in [0, 1] -> columns 12..35; y in [0, c] -> rows (1.5 - c) * 24 = 19.03 .. 36.
+    assert covered(load_gltf_scene(path, camera=1)) == (19, 35, 12, 35)
+    # Perspective, yfov 0.7: a point at height dy and depth d is at
+    # row 24 (1 - dy / (d tan 0.35)). The near edge (y = 0, d = 3, dy = -0.5):
+    # row 34.96, so rows up to 34; the far edge (y = 1, d = 3 + c, dy = c - 0.5):
+    # row 20.33, so from row 20. Columns from the near edge, which is widest: 13..34.
+    t = math.tan(0.35)
+    assert 24 * (1 + 0.5 / (3 * t)) == pytest.approx(34.96, abs=0.01)
+    assert 24 * (1 - (c - 0.5) / ((3 + c) * t)) == pytest.approx(20.33, abs=0.01)
+    assert covered(load_gltf_scene(path, camera=0)) == (20, 34, 13, 34)
+
+
 def test_lights_point_gltf(shared_data):
     scene = load_gltf_scene(shared_data / "gltf" / "LightsPoint.gltf")
     red, _green, blue = scene.lights
@@ -872,6 +897,13 @@ def test_lights_spot_gltf(shared_data):
     spots = [term["spot"] for term in hit.lights]
     assert spots[0] == pytest.approx(1.0) and spots[1] == 0.0 and spots[2] == 0.0
     assert hit.lights[0]["attenuation"] == pytest.approx(1 / 25)  # 1 / d^2 at d = 5
+    # The plane: baseColor 0.8, metallicFactor 0, roughness 1 (rho_s = 0.04, alpha = 1).
+    # Straight below, s = n = v = r = +y: diffuse = f I_d rho_d = (1/25) (0.8 * 450 / pi) 0.8,
+    # specular = f I_s rho_s = (1/25) (0.8 * 450 / pi) 0.04; green and blue are not lit.
+    i_red = 0.8 * 450 / math.pi
+    np.testing.assert_allclose(hit.diffuse, [i_red * 0.8 / 25, 0, 0], rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(hit.specular, [i_red * 0.04 / 25, 0, 0], rtol=1e-6, atol=1e-12)
+    assert hit.ambient.tolist() == [0, 0, 0]  # glTF lights have no ambient part
 
 
 def test_project_gltf_scene():
