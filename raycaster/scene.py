@@ -145,7 +145,12 @@ def object_tolerance(scene: Scene, obj: SceneObject, width: int, height: int) ->
 
     The image-space tolerance (``tessellation_tolerance`` pixels) is turned into a
     world distance at the depth of the object's nearest point, where a pixel is
-    smallest, then into object space by the transform's largest stretch.
+    smallest, then into object space by the transform's largest stretch. In
+    perspective a gap across the line of sight at angle ``theta`` off the view axis
+    projects ``1 / cos(theta)`` larger than on the axis, so the distance is also
+    scaled by the cosine of the largest angle at which the object can be seen.
+    Returns 0 (the finest tessellation) for an object that reaches the eye's plane,
+    and inf (the coarsest) for one wholly behind it, which no camera ray can reach.
     """
     cam = scene.camera
     center, radius = obj.shape.bounding_sphere()
@@ -153,11 +158,31 @@ def object_tolerance(scene: Scene, obj: SceneObject, width: int, height: int) ->
     stretch = max_scale(obj.transform)
     world_radius = radius * stretch
     _, _, w = cam.basis()
-    depth = float(np.dot(cam.eye - world_center, w)) - world_radius
+    center_depth = float(np.dot(cam.eye - world_center, w))
+    depth = center_depth - world_radius
+    pixel = cam.pixel_size_at(max(depth, 0.0), width, height)
     if cam.type == "perspective":
+        # Perspective rays go forward (d . -w = near > 0): behind the eye nothing is seen.
+        if not center_depth + world_radius > 0.0:
+            return math.inf
         # An object that reaches the COP (or behind it) gets the finest tessellation.
         if not depth > 1e-6 * max(world_radius, 1e-300):
             return 0.0
-    pixel = cam.pixel_size_at(max(depth, 0.0), width, height)
+        pixel *= _cos_largest_view_angle(cam, world_center, world_radius, width, height)
     tol = scene.image.tessellation_tolerance * pixel / stretch
     return tol if math.isfinite(tol) else 0.0
+
+
+def _cos_largest_view_angle(cam: Camera, center: np.ndarray, radius: float, width: int, height: int) -> float:
+    """Cosine of the largest angle off the view axis at which a perspective camera sees
+    any point of the ball (``center``, ``radius``), which lies wholly in front of the eye."""
+    left, right, bottom, top = cam.window_for(width, height)
+    near = cam.near_distance
+    # No ray leaves the window: its farthest corner bounds the angle.
+    cos_window = near / math.sqrt(near * near + max(left * left, right * right) + max(bottom * bottom, top * top))
+    _, _, w = cam.basis()
+    to_center = center - cam.eye
+    distance = float(np.linalg.norm(to_center))
+    axis_angle = math.acos(min(1.0, max(-1.0, float(np.dot(to_center, -w)) / distance)))
+    angle = axis_angle + math.asin(min(1.0, radius / distance))
+    return max(cos_window, math.cos(angle) if angle < math.pi / 2 else 0.0)

@@ -337,6 +337,55 @@ def test_projected_gap_stays_below_tolerance(tolerance_px):
     assert checked == 3  # the ellipsoid, cylinder and cone sides; box, plane and caps are flat
 
 
+@pytest.mark.parametrize("fov", [40.0, 90.0, 120.0])
+@pytest.mark.parametrize("where", [(0.0, 0.0), (0.9, 0.9), (-0.95, 0.5)])
+def test_projected_gap_off_axis_in_a_wide_view(fov, where):
+    """The tolerance is a distance on the image, so it must hold where the view is
+    oblique too: a gap across the line of sight at angle theta off the axis projects
+    1 / cos(theta) larger than the same gap on the axis at the same depth.
+
+    A sphere at distance 10 is placed at the fraction ``where`` of the window's half-
+    widths; each triangle point and the sphere point radially beyond it (its nearest)
+    are projected with the pinhole formula x = near X / -Z, y = near Y / -Z in the
+    camera frame (eye at the origin looking down -z), and their distance in pixels
+    must stay below the tolerance."""
+    width, height, tol_px = 640, 480, 0.25
+    cam = Camera(eye=(0, 0, 0), look_at=(0, 0, -1), up=(0, 1, 0), fov_deg=fov)
+    top = math.tan(math.radians(fov) / 2)
+    right = top * width / height
+    aim = np.array([where[0] * right, where[1] * top, -1.0])
+    center = 10.0 * aim / np.linalg.norm(aim)
+    obj = SceneObject(Sphere(radius=1.0), transform=translate(center))
+    scene = Scene(image=raycaster.ImageSettings(width=width, height=height), camera=cam, objects=[obj])
+    tris = obj.shape.tessellate(object_tolerance(scene, obj, width, height))
+    bary = np.array([(a, b) for a in np.linspace(0, 1, 11) for b in np.linspace(0, 1, 11) if a + b <= 1])
+    v = tris.vertices[tris.faces]
+    p = (1 - bary.sum(1))[None, :, None] * v[:, None, 0] + bary[None, :, 0, None] * v[:, None, 1]
+    p = (p + bary[None, :, 1, None] * v[:, None, 2]).reshape(-1, 3)
+    q = p / np.linalg.norm(p, axis=1, keepdims=True)  # the unit sphere's nearest point
+
+    def pixels(x):
+        x = x + center
+        return np.stack([x[:, 0] / -x[:, 2] * width / (2 * right), x[:, 1] / -x[:, 2] * height / (2 * top)], 1)
+
+    gap_px = np.linalg.norm(pixels(p) - pixels(q), axis=1)
+    assert gap_px.max() < tol_px, gap_px.max()
+
+
+def test_objects_behind_the_camera_get_the_coarsest_tessellation():
+    """A perspective ray goes forward (d . -w = near > 0), so an object wholly behind
+    the eye's plane is never seen; it needs no more than the fewest segments, not the
+    finest tessellation given to objects that reach the eye (a million triangles)."""
+    cam = Camera(eye=(0, 0, 0), look_at=(0, 0, -1), fov_deg=45)
+    behind = SceneObject(Sphere(radius=1.0), transform=translate((0.0, 0.0, 3.0)))
+    scene = Scene(image=raycaster.ImageSettings(width=64, height=48), camera=cam, objects=[behind])
+    coarsest = Sphere(radius=1.0).tessellate(math.inf).triangle_count
+    assert raycaster.prepare(scene).triangle_count == coarsest
+    # One that reaches across the eye's plane may come arbitrarily close: the finest.
+    across = SceneObject(Sphere(radius=1.0), transform=translate((3.0, 0.0, 0.5)))
+    assert object_tolerance(Scene(camera=cam, objects=[across]), across, 64, 48) == 0.0
+
+
 def test_tessellation_tolerance_is_an_image_setting(tmp_path):
     text = (SCENES / "primitives.toml").read_text()
     counts = {}
