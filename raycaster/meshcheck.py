@@ -231,8 +231,10 @@ def _walk_list(body: bytes, offset: int, count: int, count_type: str, item_type:
     if offset + c.itemsize > len(body):
         return offset + count * c.itemsize, 3  # cannot even hold the counts
     n = int(np.frombuffer(body, c, 1, offset)[0])
-    dtype = np.dtype([("n", c), ("i", np.dtype(item_type).newbyteorder(order), (n,))])
-    if offset + dtype.itemsize * count <= len(body):
+    # Only a count the data could hold gets the all-rows-alike shortcut: a
+    # negative or huge one is not a shape numpy can make, and fails below.
+    if n >= 0 and offset + (c.itemsize + n * item) * count <= len(body):
+        dtype = np.dtype([("n", c), ("i", np.dtype(item_type).newbyteorder(order), (n,))])
         rows = np.frombuffer(body, dtype, count, offset)
         if (rows["n"] == n).all():
             return offset + dtype.itemsize * count, n
@@ -242,6 +244,8 @@ def _walk_list(body: bytes, offset: int, count: int, count_type: str, item_type:
             return len(body) + 1, fewest
         n = int(np.frombuffer(body, c, 1, offset)[0])
         fewest = min(fewest, n)
+        if n < 0:  # no row has a negative length (and the walk would stop advancing)
+            return offset, fewest
         offset += c.itemsize + n * item
     return offset, fewest
 
@@ -254,6 +258,8 @@ def _check_off(data: bytes) -> str:
         fields = line.split("#", 1)[0].split()
         if fields:
             lines.append(fields)
+    if not lines:
+        return "not an OFF file (it holds nothing but comments)"
     first = lines[0]
     if not re.fullmatch(r"[A-Z0-9]*OFF", first[0]):
         return "not an OFF file (it does not start with OFF)"

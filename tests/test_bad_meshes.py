@@ -197,3 +197,31 @@ def test_binary_stl_count_field(tmp_path):
         SceneError, match=r"its header declares 1000000 triangles \(50000084 bytes\), but the file has 184"
     ):
         load_mesh(tmp_path / "big.stl", where="objects[0].file")
+
+
+def _binary_ply_triangle(count_type: str, count: int) -> bytes:
+    """A binary PLY of one triangle whose face row claims ``count`` vertices."""
+    head = (
+        "ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+        f"property float z\nelement face 1\nproperty list {count_type} int vertex_indices\nend_header\n"
+    ).encode()
+    code = {"int": "<i", "uint": "<I"}[count_type]
+    return head + struct.pack("<9f", 0, 0, 0, 1, 0, 0, 0, 1, 0) + struct.pack(code, count) + struct.pack("<3i", 0, 1, 2)
+
+
+@pytest.mark.parametrize(
+    ("name", "content", "what"),
+    [
+        ("comments.off", b"# nothing but a comment\n", "not an OFF file"),
+        ("negative-count.ply", _binary_ply_triangle("int", -1), "a face has -1 vertices"),
+        ("huge-count.ply", _binary_ply_triangle("uint", 2**32 - 1), "which do not fit the"),
+    ],
+    ids=["comment-only-off", "negative-list-count", "huge-list-count"],
+)
+def test_impossible_counts_are_named_not_a_crash(tmp_path, name, content, what):
+    # Each of these once escaped the structure check as an IndexError or a numpy
+    # ValueError ("dimension smaller than zero") instead of a message.
+    (tmp_path / name).write_bytes(content)
+    with pytest.raises(SceneError) as info:
+        load_mesh(tmp_path / name, where="objects[0].file")
+    assert str(info.value).startswith(f"objects[0].file: {tmp_path / name}: ") and what in str(info.value)
