@@ -172,3 +172,21 @@ def test_probe_equals_the_rendered_pixel_on_meshes():
             assert probe.result.hit == bool(frame.alpha[row, col] > 0)
             hits += probe.result.hit
     assert hits > 20  # the grid crosses both meshes
+
+
+@pytest.mark.parametrize("name", ["spot-penumbra.toml", "primitives.toml"])
+def test_probe_equals_the_rendered_pixel_with_spots_and_several_lights(name):
+    # The spot factor and attenuation of every light, and a directional light
+    # beside a point one, as the render combines them.
+    scene = raycaster.load_scene(SCENES / name)
+    w, h = 40, 30
+    prep = raycaster.prepare(scene, w, h)
+    frame = raycaster.render(scene, w, h, 1, threads=1, prepared=prep)
+    for row in range(0, h, 3):
+        for col in range(0, w, 3):
+            probe = probe_pixel(scene, row, col, width=w, height=h, prepared=prep)
+            assert probe.result.hit == bool(frame.alpha[row, col] > 0)
+            np.testing.assert_allclose(probe.result.color, frame.color[row, col], rtol=1e-5, atol=1e-6)
+            if probe.result.hit:
+                total = sum(t["ambient"] + t["diffuse"] + t["specular"] for t in probe.result.lights)
+                np.testing.assert_allclose(total, probe.result.color, rtol=1e-5, atol=1e-6)
