@@ -60,6 +60,26 @@ def test_reference_plane_is_a_square():
     np.testing.assert_allclose(n, [0, -1, 0])
 
 
+def test_plane_square_axes_follow_the_documented_convention():
+    """docs/scene-format.md fixes how the square turns about its normal: edges along
+    e1 = normalize(normal x (1, 0, 0)) (normal x (0, 1, 0) when |n_x| >= 0.9) and
+    e2 = normal x e1. For normal (1, 1, 0) / sqrt 2: e1 = (0, 0, -1), e2 = (-1, 1, 0) / sqrt 2;
+    for normal (1, 0, 0): e1 = (1, 0, 0) x (0, 1, 0) = (0, 0, 1), e2 = (0, -1, 0)."""
+    cases = [((1.0, 1.0, 0.0), (0.0, 0.0, -1.0), np.array([-1.0, 1.0, 0.0]) / math.sqrt(2)),
+             ((1.0, 0.0, 0.0), (0.0, 0.0, 1.0), (0.0, -1.0, 0.0))]  # fmt: skip
+    for normal, e1, e2 in cases:
+        plane = Plane(point=(1, 2, 3), normal=normal, size=2)
+        e1, e2 = np.asarray(e1), np.asarray(e2)
+        expected = {tuple(np.round(plane.point + a * e1 + b * e2, 12)) for a in (-1, 1) for b in (-1, 1)}
+        got = {tuple(np.round(v, 12)) for v in plane.tessellate(1.0).vertices}
+        assert got == expected, normal
+        # The reference's square is the same one: in at 0.99 along each edge axis, out at 1.01.
+        for axis in (e1, e2):
+            for inside, reach in ((True, 0.99), (False, 1.01)):
+                t, _, _ = _hit(plane, plane.point + reach * axis + plane.normal, -plane.normal)
+                assert (t < math.inf) == inside
+
+
 def test_reference_box_slabs():
     box = Box(center=(0, 0, 0), size=(2, 4, 6))
     t, n, _ = _hit(box, (0, 0, 10), (0, 0, -1))
