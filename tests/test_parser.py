@@ -1186,6 +1186,15 @@ def test_numbers_beyond_the_largest_magnitude():
     )
 
 
+def test_image_integers_are_64_bit_not_held_to_the_largest_magnitude():
+    # docs/scene-format.md: [image] integers are exempt from the 1e12 rule (memory is
+    # checked when rendering starts); beyond 64 bits they are still an error.
+    image = parse_scene({"image": {"seed": 2**63 - 1, "samples": 10**13}}).image
+    assert (image.seed, image.samples) == (2**63 - 1, 10**13)
+    with pytest.raises(SceneError, match=r"image\.seed: expected a 64-bit integer"):
+        parse_scene({"image": {"seed": 2**63}})
+
+
 @pytest.mark.parametrize(
     ("obj", "reach"),
     [
