@@ -75,8 +75,8 @@ def centre_rays(perspective, basis, window, near, width, height, offset, row0, r
 def surface_lane(i, geom, prim, bu, bv, ng, tfar, origins, directions, offsets, corner_normals, flat):
     """The surface record of hit ray ``i``: the numpy body of ``raycaster.render._surface_numpy``.
 
-    Returns ``g, t, point (3), shading normal (3), geometric normal (3), back``:
-    the global triangle index, and whether the normals were turned to face the viewer.
+    Returns ``g, t, point (3), shading normal (3), geometric normal (3)``, ``g``
+    the global triangle index; both normals are turned to face the viewer.
     """
     g = offsets[geom[i]] + prim[i]
     dx, dy, dz = np.float64(directions[i, 0]), np.float64(directions[i, 1]), np.float64(directions[i, 2])
@@ -110,15 +110,14 @@ def surface_lane(i, geom, prim, bu, bv, ng, tfar, origins, directions, offsets, 
     else:
         sx, sy, sz = gx, gy, gz
     # Two-sided surfaces: turn both normals to face the viewer.
-    back = gx * vx + gy * vy + gz * vz < 0.0
-    if back:
+    if gx * vx + gy * vy + gz * vz < 0.0:
         gx, gy, gz = -gx, -gy, -gz
         sx, sy, sz = -sx, -sy, -sz
     t = np.float64(tfar[i])
     px = np.float64(origins[i, 0]) + t * dx
     py = np.float64(origins[i, 1]) + t * dy
     pz = np.float64(origins[i, 2]) + t * dz
-    return g, t, px, py, pz, sx, sy, sz, gx, gy, gz, back
+    return g, t, px, py, pz, sx, sy, sz, gx, gy, gz
 
 
 @inline
@@ -211,13 +210,12 @@ def surface(geom, prim, bu, bv, ng, tfar, origins, directions, offsets, corner_n
     obj = np.empty(m, np.int64)
     tri = np.empty(m, np.int64)
     mat = np.empty(m, np.int32)
-    back = np.empty(m, np.bool_)
     refine = np.empty(m, np.bool_)
     k = 0
     for i in range(n):
         if geom[i] < 0:
             continue
-        g, ti, px, py, pz, sx, sy, sz, gx, gy, gz, b = surface_lane(
+        g, ti, px, py, pz, sx, sy, sz, gx, gy, gz = surface_lane(
             i, geom, prim, bu, bv, ng, tfar, origins, directions, offsets, corner_normals, flat
         )
         lanes[k] = i
@@ -228,10 +226,9 @@ def surface(geom, prim, bu, bv, ng, tfar, origins, directions, offsets, corner_n
         obj[k] = geom[i]
         tri[k] = prim[i]
         mat[k] = material[g]
-        back[k] = b
         refine[k] = curved[g]
         k += 1
-    return lanes, t, point, normal, gnormal, obj, tri, mat, back, refine
+    return lanes, t, point, normal, gnormal, obj, tri, mat, refine
 
 
 @jit

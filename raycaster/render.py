@@ -281,7 +281,7 @@ def _surface_numpy(prep: PreparedScene, hits, origins: np.ndarray, directions: n
     ng[back] *= -1.0
     n[back] *= -1.0
     point = o + t[:, None] * d
-    return lanes, t, point, n, ng, obj, tri, prep.material[g], back, prep.curved[g]
+    return lanes, t, point, n, ng, obj, tri, prep.material[g], prep.curved[g]
 
 
 def trace(prep: PreparedScene, origins: np.ndarray, directions: np.ndarray) -> SurfaceHits:
@@ -302,14 +302,14 @@ def trace(prep: PreparedScene, origins: np.ndarray, directions: np.ndarray) -> S
     hits = prep.accel.intersect(o, d)
     kern = kernels.get()
     if kern is not None and hits.t.shape[0]:
-        lanes, t, point, n, ng, obj, tri, mat, back, refine = kern.surface(
+        lanes, t, point, n, ng, obj, tri, mat, refine = kern.surface(
             hits.geom, hits.prim, hits.u, hits.v, hits.ng, hits.t, o, d,
             prep.offsets, prep.corner_normals, prep.flat, prep.curved, prep.material,
         )  # fmt: skip
     else:
-        lanes, t, point, n, ng, obj, tri, mat, back, refine = _surface_numpy(prep, hits, o, d)
+        lanes, t, point, n, ng, obj, tri, mat, refine = _surface_numpy(prep, hits, o, d)
     if refine.any():
-        _refine_curved(prep, o, d, lanes, t, point, n, obj, back, refine)
+        _refine_curved(prep, o, d, lanes, t, point, n, obj, refine)
     return SurfaceHits(
         lanes=lanes, t=t, point=point, normal=n, geometric_normal=ng, obj=obj, triangle=tri, material=mat
     )
@@ -320,11 +320,15 @@ def _float_rays(a: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(a, a.dtype if a.dtype in (np.float32, np.float64) else np.float64)
 
 
-def _refine_curved(prep, o, d, lanes, t, point, n, obj, back, refine) -> None:
+def _refine_curved(prep, o, d, lanes, t, point, n, obj, refine) -> None:
     """Move hits on curved parts of primitives onto the true quadric, in place.
 
-    Each takes the exact normal there. The ray parameter is the same in object
-    space because the object-space direction is not renormalised.
+    Each takes the exact normal there, turned to face the viewer by its own
+    facing (the two-sided rule applied to the true surface): the triangle's
+    facing can differ, as when a ray through the sliver between a chord and the
+    arc at a tube's open end meets a triangle's front but the tube's inner wall.
+    The ray parameter is the same in object space because the object-space
+    direction is not renormalised.
     """
     for k in np.unique(obj[refine]):
         sel = np.flatnonzero(refine & (obj == k))
@@ -339,7 +343,7 @@ def _refine_curved(prep, o, d, lanes, t, point, n, obj, back, refine) -> None:
         t[sel] = t_exact
         point[sel] = o_k + t_exact[:, None] * d_k
         n_world = transform_normals(prep.scene.objects[k].transform, n_obj)
-        n_world[back[sel]] *= -1.0
+        n_world[np.einsum("ij,ij->i", n_world, d_k) > 0.0] *= -1.0
         n[sel] = n_world
 
 

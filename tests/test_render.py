@@ -173,3 +173,49 @@ def test_render_to_file_refuses_a_bad_output_before_any_work(tmp_path, monkeypat
     with pytest.raises(raycaster.SceneError, match=message):
         render_to_file(scene, tmp_path / name, pass_name=pass_name)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_refined_hit_on_the_inner_wall_of_an_open_tube_faces_the_viewer():
+    # A ray enters the open top of a coarse uncapped cylinder (radius 1, y in [0, 1])
+    # through the sliver between a side triangle's chord and the true circle, so
+    # Embree hits that triangle's front face (from outside) while the first
+    # crossing of the true surface ahead is the tube's far wall, seen from inside.
+    # The exact normal there must be turned to face the viewer: minus the radial
+    # direction; lit from above, the wall is then lit (before the fix it kept the
+    # triangle's facing, pointed away from the eye and the pixel was black).
+    from raycaster import Cylinder
+    from raycaster.scene import object_tolerance
+
+    tube = Cylinder(base=(0, 0, 0), top=(0, 1, 0), radius=1.0, capped=False)
+    light = Light("point", position=(0.0, 5.0, 0.0), diffuse=(1.0, 1.0, 1.0))
+    grey = Material(ambient=(0, 0, 0), diffuse=(0.5, 0.5, 0.5), specular=(0, 0, 0), name="grey")
+    scene = Scene(
+        image=ImageSettings(width=64, height=64, tessellation_tolerance=16.0),
+        camera=Camera(eye=(0.5, 3.0, 4.0), look_at=(0, 0, 0), fov_deg=40),
+        materials={"grey": grey},
+        lights=[light],
+        objects=[SceneObject(tube, material="grey")],
+    )
+    # The ring of the tessellation prepare() makes, and a ray into the sliver past
+    # the middle of its first chord, going inward and slightly down.
+    tris = tube.tessellate(object_tolerance(scene, scene.objects[0], 64, 64))
+    ring = tris.vertices[np.isclose(tris.vertices[:, 1], 1.0)]
+    angles = np.unique(np.round(np.arctan2(ring[:, 2], ring[:, 0]), 12))
+    half = (angles[1] - angles[0]) / 2
+    phi = angles[0] + half
+    radial = np.array([np.cos(phi), 0.0, np.sin(phi)])
+    o = 0.5 * (1 + np.cos(half)) * radial + [0.0, 1.001, 0.0]  # between the chord and the circle
+    d = -4.0 * radial + [0.0, -1.0, 0.0]
+    d /= np.linalg.norm(d)
+    # The far wall: |o_xz + t d_xz| = 1, the larger root (the smaller one is behind).
+    a, b, c = d[0] ** 2 + d[2] ** 2, 2 * (o[0] * d[0] + o[2] * d[2]), o[0] ** 2 + o[2] ** 2 - 1
+    t = (-b + np.sqrt(b * b - 4 * a * c)) / (2 * a)
+    p = o + t * d
+    assert 0 < p[1] < 1
+    n = -np.array([p[0], 0.0, p[2]]) / np.hypot(p[0], p[2])  # inward: towards the eye
+    s = (light.position - p) / np.linalg.norm(light.position - p)
+    hit = raycaster.shade_ray(scene, o, d)
+    assert hit.hit and hit.t == pytest.approx(t, abs=1e-9)
+    np.testing.assert_allclose(hit.normal, n, atol=1e-9)
+    np.testing.assert_allclose(hit.diffuse, 0.5 * max(0.0, s @ n), atol=1e-12)
+    assert s @ n > 0.1
