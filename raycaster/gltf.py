@@ -544,7 +544,7 @@ def mesh_triangles(gltf: GltfFile, mesh_index: int, *, normals: str = "auto", wh
     TriangleSet or None
         None when the mesh has no triangles (only points or lines).
     """
-    from .meshes import _smooth_normals, assemble_triangles, validate_triangles
+    from .meshes import assemble_triangles, smooth_normals_of_parts, validate_triangles
 
     mesh = gltf.item("meshes", mesh_index, where)
     mwhere = f"meshes[{mesh_index}]"
@@ -577,7 +577,7 @@ def mesh_triangles(gltf: GltfFile, mesh_index: int, *, normals: str = "auto", wh
         if normals == "flat":
             n = np.zeros_like(vertices)
         elif normals == "smooth":
-            vertices, faces, n = _smooth_normals(vertices, faces)
+            n = None  # computed below, over all the mesh's primitives at once
         elif file_normals is not None:
             n = file_normals
         else:
@@ -585,6 +585,9 @@ def mesh_triangles(gltf: GltfFile, mesh_index: int, *, normals: str = "auto", wh
         parts.append((vertices, faces, n, gltf.material(prim.get("material"), f"{pwhere}.material")))
     if not parts:
         return None
+    if normals == "smooth":
+        smoothed = smooth_normals_of_parts([part[:2] for part in parts])
+        parts = [(v, f, n, part[3]) for (v, f, n), part in zip(smoothed, parts, strict=True)]
     return assemble_triangles(parts, flat=normals == "flat")
 
 

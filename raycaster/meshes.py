@@ -96,6 +96,29 @@ def _smooth_normals(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray
     return out_vertices, fan.astype(np.int64).reshape(count, 3), normals
 
 
+def smooth_normals_of_parts(
+    parts: list[tuple[np.ndarray, np.ndarray]],
+) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """:func:`_smooth_normals` over the parts of one surface at once (OBJ material groups, glTF primitives).
+
+    An edge between two parts is smoothed like any other, so a material boundary
+    on a smooth surface does not show. Each ``(vertices, faces)`` part comes back
+    as ``(vertices, faces, normals)`` on vertices of its own, its faces in order.
+    """
+    if len(parts) == 1:
+        return [_smooth_normals(*parts[0])]
+    offsets = np.cumsum([0] + [v.shape[0] for v, _ in parts])
+    vertices, faces, normals = _smooth_normals(
+        np.vstack([v for v, _ in parts]), np.vstack([f + o for (_, f), o in zip(parts, offsets, strict=False)])
+    )
+    out, start = [], 0
+    for _, f in parts:
+        used, local = np.unique(faces[start : start + f.shape[0]], return_inverse=True)
+        out.append((vertices[used], local.reshape(-1, 3), normals[used]))
+        start += f.shape[0]
+    return out
+
+
 def _obj_resolver(path: Path, where: str):
     """The OBJ's own MTL materials, a trimesh resolver that hands trimesh only their names, and the OBJ text.
 
@@ -239,8 +262,12 @@ def load_mesh(path: Path, *, normals: str = "auto", where: str = "mesh") -> Tria
         elif normals == "auto" and file_normals is not None and file_normals.shape == vertices.shape:
             n = file_normals
         else:
-            vertices, faces, n = _smooth_normals(vertices, faces)
+            n = None  # computed below, over every such part at once
         parts.append((vertices, faces, n, material))
+    computed = [i for i, part in enumerate(parts) if part[2] is None]
+    smoothed = smooth_normals_of_parts([parts[i][:2] for i in computed]) if computed else []
+    for i, (vertices, faces, n) in zip(computed, smoothed, strict=True):
+        parts[i] = (vertices, faces, n, parts[i][3])
     if sum(part[1].shape[0] for part in parts) == 0:
         raise SceneError(f"{where}: mesh file {path} has no triangles")
     return assemble_triangles(parts, flat=normals == "flat")

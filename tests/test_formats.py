@@ -430,6 +430,31 @@ def test_obj_texture_seams_do_not_split_smooth_normals(tmp_path):
     assert radial_agreement(tris) > math.cos(math.radians(1.0))
 
 
+def test_smooth_normals_run_across_material_boundaries(tmp_path):
+    # A sphere whose northern half uses one material and southern half another,
+    # on shared vertices: the equator is a soft edge like any other, so the
+    # normals there are the sphere's, not each half's one-sided average (which
+    # is half a facet, 3.75 degrees, off).
+    vertices, faces = uv_sphere()
+    north = vertices[faces].mean(axis=1)[:, 2] > 0
+    (tmp_path / "two.mtl").write_text("newmtl a\nKd 1 0 0\nnewmtl b\nKd 0 0 1\n")
+    lines = ["mtllib two.mtl"] + [f"v {x!r} {y!r} {z!r}" for x, y, z in vertices.tolist()]
+    for name, half in (("a", north), ("b", ~north)):
+        lines.append(f"usemtl {name}")
+        lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces[half].tolist()]
+    obj = tmp_path / "halves.obj"
+    obj.write_text("\n".join(lines) + "\n")
+    tris = load_mesh(obj)
+    assert sorted(m.name for m in tris.materials) == ["a", "b"]
+    assert radial_agreement(tris) > math.cos(math.radians(1.0))
+    # glTF: two primitives of one mesh, shaded with normals = "smooth".
+    b = GltfBuilder()
+    b.node(mesh=b.mesh(*(b.primitive(vertices.astype(np.float32), faces[half]) for half in (north, ~north))))
+    assert radial_agreement(load_gltf_mesh(b.write(tmp_path / "halves.gltf"), normals="smooth")) > math.cos(
+        math.radians(1.0)
+    )
+
+
 def test_a_crease_stays_sharp_where_the_surface_goes_round_it(tmp_path):
     # A teardrop prism: a tube round an arc of a unit circle, closed by a sharp
     # corner at (1.6, 0). Every side face is joined to every other through the
