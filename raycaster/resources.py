@@ -86,8 +86,9 @@ def available_memory() -> tuple[int | None, str]:
     """The memory a render may use, in bytes, and where that figure comes from.
 
     The smallest of: :data:`LIMIT_VARIABLE` if set, the cgroup's limit less its
-    usage (containers), and the kernel's ``MemAvailable``. ``(None, reason)``
-    when none of them can be read (not Linux), in which case nothing is refused.
+    usage net of reclaimable page cache (containers), and the kernel's
+    ``MemAvailable``. ``(None, reason)`` when none of them can be read (not
+    Linux), in which case nothing is refused.
     """
     candidates: list[tuple[int, str]] = []
     setting = os.environ.get(LIMIT_VARIABLE, "").strip()
@@ -157,15 +158,22 @@ def _meminfo_available() -> int | None:
     return int(m.group(1)) * 1024 if m else None
 
 
-def _cgroup_headroom() -> int | None:
-    """cgroup v2 ``memory.max - memory.current`` (or v1's limit less usage); None if unlimited."""
-    for limit_file, usage_file in (
-        ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),
-        ("/sys/fs/cgroup/memory/memory.limit_in_bytes", "/sys/fs/cgroup/memory/memory.usage_in_bytes"),
+def _cgroup_headroom(root: Path = Path("/sys/fs/cgroup")) -> int | None:
+    """cgroup v2 ``memory.max - memory.current`` (or v1's limit less usage); None if unlimited.
+
+    The charge includes page cache, which the kernel reclaims before it kills a
+    process: the inactive part of it (``inactive_file`` in ``memory.stat``,
+    v1's ``total_inactive_file``) counts as free, as container runtimes count a
+    working set. Otherwise a container that had just read large files would
+    refuse renders that fit.
+    """
+    for limit_file, usage_file, stat_file, cache_key in (
+        ("memory.max", "memory.current", "memory.stat", "inactive_file"),
+        ("memory/memory.limit_in_bytes", "memory/memory.usage_in_bytes", "memory/memory.stat", "total_inactive_file"),
     ):
         try:
-            limit_text = Path(limit_file).read_text().strip()
-            usage = int(Path(usage_file).read_text().strip())
+            limit_text = (root / limit_file).read_text().strip()
+            usage = int((root / usage_file).read_text().strip())
         except (OSError, ValueError):
             continue
         if limit_text == "max":
@@ -176,5 +184,15 @@ def _cgroup_headroom() -> int | None:
             continue
         if limit >= 2**60:  # v1 writes "no limit" as a page-rounded 2**63 - 1
             return None
-        return max(0, limit - usage)
+        return max(0, limit - usage + _stat_value(root / stat_file, cache_key))
     return None
+
+
+def _stat_value(path: Path, key: str) -> int:
+    """The value of ``key`` in a cgroup ``memory.stat`` file; 0 if absent or unreadable."""
+    try:
+        text = path.read_text()
+    except OSError:
+        return 0
+    m = re.search(rf"^{key} (\d+)$", text, re.MULTILINE)
+    return int(m.group(1)) if m else 0

@@ -380,3 +380,37 @@ def test_a_write_never_changes_the_process_umask(tmp_path, monkeypatch):
         assert (tmp_path / "out.exr").stat().st_mode & 0o777 == 0o640
     finally:
         os.umask(old)
+
+
+@pytest.mark.parametrize(
+    ("files", "expected"),
+    [
+        # cgroup v2: 2 GiB limit, 1.9 GiB charged of which 1.5 GiB is inactive page
+        # cache the kernel reclaims before it would kill: 1.6 GiB of headroom, not 0.1.
+        (
+            {
+                "memory.max": "2147483648",
+                "memory.current": str(1900 * 2**20),
+                "memory.stat": "anon 1\ninactive_file 1572864000\n",
+            },
+            2147483648 - 1900 * 2**20 + 1572864000,
+        ),
+        ({"memory.max": "max", "memory.current": "123", "memory.stat": "inactive_file 5\n"}, None),
+        ({"memory.max": "1000", "memory.current": "400"}, 600),  # no memory.stat: the charge as it is
+        # cgroup v1 names the hierarchy's inactive cache total_inactive_file.
+        (
+            {
+                "memory/memory.limit_in_bytes": "1000",
+                "memory/memory.usage_in_bytes": "900",
+                "memory/memory.stat": "inactive_file 10\ntotal_inactive_file 300\n",
+            },
+            400,
+        ),
+    ],
+    ids=["v2-page-cache", "v2-unlimited", "v2-no-stat", "v1-page-cache"],
+)
+def test_container_headroom_counts_reclaimable_page_cache(tmp_path, files, expected):
+    for name, text in files.items():
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text(text)
+    assert resources._cgroup_headroom(tmp_path) == expected
