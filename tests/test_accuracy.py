@@ -199,6 +199,36 @@ def test_refined_hit_is_the_first_exact_crossing(name):
     np.testing.assert_allclose(t, t_ref, rtol=1e-9, atol=1e-9)
 
 
+@pytest.mark.parametrize(
+    "normals",
+    [
+        "auto",
+        pytest.param(
+            "smooth",
+            marks=pytest.mark.xfail(
+                reason="render.prepare keeps each triangle's winding under a transform that mirrors "
+                "(det < 0), so the two-sided flip, which trusts the winding, turns the interpolated "
+                "(outward) normals inward",
+                strict=True,
+            ),
+        ),
+    ],
+)
+def test_a_mirrored_sphere_matches_the_reference(normals):
+    """A mirror (allowed through transform.matrix) maps the unit sphere onto itself, so the
+    image is the plain sphere's, and the reference (normals by the inverse transpose,
+    turned to the viewer) agrees: to every target with exact normals, and with smooth
+    ones to the error interpolation itself makes (MAE 3.9e-4 unmirrored, docs/accuracy.md),
+    where a normal turned inward would leave the lit side black."""
+    scene = lit_sphere_scene(eye=(0, 0.3, 4), normals=normals)
+    scene.objects[0].transform = np.diag([-1.0, 1.0, 1.0, 1.0])
+    acc, _ = accuracy(scene, 80, 60)
+    if normals == "auto":
+        assert_targets(acc, "mirrored")
+    else:
+        assert acc.mae < 1e-3, f"mirrored, smooth: {acc}"
+
+
 def test_refine_a_ray_parallel_to_a_cone_generator():
     """Parallel to a generator the cone's quadratic has a = 0: one root, the linear one.
     Cone of half-angle 45 degrees (base radius 1 at y = 0, apex at y = 1), ray
@@ -211,21 +241,7 @@ def test_refine_a_ray_parallel_to_a_cone_generator():
     np.testing.assert_allclose(n[0], np.array([0.0, 1.0, -1.0]) / math.sqrt(2), atol=1e-15)
 
 
-@pytest.mark.parametrize(
-    "name",
-    [
-        pytest.param(
-            name,
-            marks=pytest.mark.xfail(
-                reason="render._refine_curved turns the refined normal by the triangle's facing; a ray "
-                "through the sliver at an open end meets a triangle's front but the tube's inner wall"
-            ),
-        )
-        if name == "open-cylinder"
-        else name
-        for name in REFINED_SHAPES
-    ],
-)
+@pytest.mark.parametrize("name", REFINED_SHAPES)
 def test_refined_normals_face_the_viewer(name):
     _, n, _, d = _refined_side_hits(REFINED_SHAPES[name])
     facing = np.einsum("ij,ij->i", n, d)
