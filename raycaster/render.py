@@ -158,10 +158,16 @@ def prepare(
         tris = obj.shape.tessellate(object_tolerance(scene, obj, width, height))
         world_v = transform_points(obj.transform, tris.vertices)
         world_n = transform_normals(obj.transform, tris.normals)
-        geometries.append(((world_v - origin).astype(np.float32), tris.faces))
+        faces = tris.faces
+        if np.linalg.det(obj.transform[:3, :3]) < 0:
+            # A mirror reverses each triangle's winding, and with it the geometric
+            # normal the two-sided flip trusts; restore it, so it stays on the side
+            # of the (inverse-transposed) vertex normals.
+            faces = faces[:, [0, 2, 1]]
+        geometries.append(((world_v - origin).astype(np.float32), faces))
         # float32 before the (F, 3, 3) gather: a float64 gather of 5M triangles is 360 MB.
-        corner_normals.append(world_n.astype(np.float32)[tris.faces])
-        f = tris.faces.shape[0]
+        corner_normals.append(world_n.astype(np.float32)[faces])
+        f = faces.shape[0]
         mode_flat = obj.normals == "flat" or tris.flat
         flat.append(np.full(f, mode_flat))
         curved.append((tris.part == CURVED) & obj.uses_exact_surface)

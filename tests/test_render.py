@@ -219,3 +219,30 @@ def test_refined_hit_on_the_inner_wall_of_an_open_tube_faces_the_viewer():
     np.testing.assert_allclose(hit.normal, n, atol=1e-9)
     np.testing.assert_allclose(hit.diffuse, 0.5 * max(0.0, s @ n), atol=1e-12)
     assert s @ n > 0.1
+
+
+@pytest.mark.parametrize("normals", ["smooth", "flat", "auto"])
+def test_a_mirroring_transform_keeps_normals_facing_out(normals):
+    # diag(-1, 1, 1) maps the unit sphere onto itself but reverses every
+    # triangle's winding, so Embree's geometric normal points inward while the
+    # vertex normals (inverse transpose) still point outward. Seen from (0, 0, 4)
+    # along -z the ray meets the sphere near (0, 0, 1), normal about +z; a light
+    # on the axis then gives diffuse about rho_d = 0.5 (to the tessellation's
+    # error). Before the fix smooth normals were turned inward there: black.
+    light = Light("point", position=(0.0, 0.0, 10.0), diffuse=(1.0, 1.0, 1.0))
+    grey = Material(ambient=(0, 0, 0), diffuse=(0.5, 0.5, 0.5), specular=(0, 0, 0), name="grey")
+    mirror = np.diag([-1.0, 1.0, 1.0, 1.0])
+    scene = Scene(
+        image=ImageSettings(width=33, height=33),
+        camera=Camera(eye=(0, 0, 4), look_at=(0, 0, 0), fov_deg=40),
+        materials={"grey": grey},
+        lights=[light],
+        objects=[SceneObject(Sphere(radius=1.0), material="grey", transform=mirror, normals=normals)],
+    )
+    hit = raycaster.shade_ray(scene, (0.0, 0.0, 4.0), (0.0, 0.0, -1.0))
+    assert hit.hit and hit.t == pytest.approx(3.0, abs=1e-2)
+    assert hit.normal[2] > 0.99
+    np.testing.assert_allclose(hit.diffuse, 0.5, atol=1e-2)
+    frame = raycaster.render(scene, threads=1)
+    assert frame.normal[16, 16, 2] > 0.99
+    np.testing.assert_allclose(frame.diffuse[16, 16], 0.5, atol=1e-2)
