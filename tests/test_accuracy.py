@@ -199,21 +199,7 @@ def test_refined_hit_is_the_first_exact_crossing(name):
     np.testing.assert_allclose(t, t_ref, rtol=1e-9, atol=1e-9)
 
 
-@pytest.mark.parametrize(
-    "normals",
-    [
-        "auto",
-        pytest.param(
-            "smooth",
-            marks=pytest.mark.xfail(
-                reason="render.prepare keeps each triangle's winding under a transform that mirrors "
-                "(det < 0), so the two-sided flip, which trusts the winding, turns the interpolated "
-                "(outward) normals inward",
-                strict=True,
-            ),
-        ),
-    ],
-)
+@pytest.mark.parametrize("normals", ["auto", "smooth"])
 def test_a_mirrored_sphere_matches_the_reference(normals):
     """A mirror (allowed through transform.matrix) maps the unit sphere onto itself, so the
     image is the plain sphere's, and the reference (normals by the inverse transpose,
