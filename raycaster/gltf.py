@@ -638,7 +638,10 @@ def load_gltf_mesh(path: str | Path, *, normals: str = "auto", where: str = "mes
             continue
         all_v.append(_world_vertices(gltf, inst, tris))
         all_n.append(transform_normals(inst.world, tris.normals))
-        all_f.append(tris.faces + offset)
+        # A mirroring node reverses the winding, and with it the geometric normal
+        # the two-sided flip trusts: restore it (as render.prepare does for objects).
+        mirrored = np.linalg.det(inst.world[:3, :3]) < 0
+        all_f.append((tris.faces[:, [0, 2, 1]] if mirrored else tris.faces) + offset)
         remap = []
         for material in tris.materials:
             if not any(material is m for m in shared):

@@ -946,3 +946,18 @@ def test_project_gltf_scene():
     assert gold.specular.tolist() == [1.0, 0.77, 0.34] and gold.shininess == roughness_to_shininess(0.4)
     frame = raycaster.render(scene, 64, 40, threads=1)
     assert np.isfinite(frame.color).all() and frame.alpha.mean() > 0.5
+
+
+def test_gltf_mesh_under_a_mirroring_node_keeps_its_winding_with_its_normals(tmp_path):
+    # A node scaled by (-1, 1, 1) mirrors the quad: the vertex normals (inverse
+    # transpose of diag(-1, 1, 1) on +z) stay +z, but the triangles' winding
+    # reverses, so without a fix their cross product points to -z and the
+    # two-sided flip would turn the shading normal away from a viewer at +z.
+    b = GltfBuilder()
+    pos, faces, nrm = quad()
+    b.node(mesh=b.mesh(b.primitive(pos, faces, normals=nrm)), scale=[-1, 1, 1])
+    tris = load_gltf_mesh(b.write(tmp_path / "mirror.gltf"))
+    v = tris.vertices[tris.faces]
+    geometric = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+    assert (geometric[:, 2] > 0).all()
+    np.testing.assert_allclose(tris.normals, np.tile([0, 0, 1], (4, 1)), atol=1e-12)
