@@ -89,8 +89,11 @@ def probe_pixel(
     >>> p = probe_pixel(scene, 120, 320)  # doctest: +SKIP
     >>> p.result.color, p.result.lights[0]["lambert"]  # doctest: +SKIP
     """
-    width = int(width or (prepared.width if prepared else scene.image.width))
-    height = int(height or (prepared.height if prepared else scene.image.height))
+    # Only None means "the default": a 0 is an error, as in render().
+    width = int((prepared.width if prepared else scene.image.width) if width is None else width)
+    height = int((prepared.height if prepared else scene.image.height) if height is None else height)
+    if width < 1 or height < 1:
+        raise SceneError(f"image: width and height must be at least 1, got {width}, {height}")
     if not (0 <= row < height and 0 <= col < width):
         raise SceneError(
             f"pixel (row {row}, col {col}) is outside the {width}x{height} image "

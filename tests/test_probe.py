@@ -190,3 +190,9 @@ def test_probe_equals_the_rendered_pixel_with_spots_and_several_lights(name):
             if probe.result.hit:
                 total = sum(t["ambient"] + t["diffuse"] + t["specular"] for t in probe.result.lights)
                 np.testing.assert_allclose(total, probe.result.color, rtol=1e-5, atol=1e-6)
+
+
+def test_probe_zero_size_is_an_error_not_the_default(lecture):
+    scene, _, _ = lecture
+    with pytest.raises(SceneError, match="at least 1"):
+        probe_pixel(scene, 0, 0, width=0, height=H)
