@@ -58,7 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--height", type=_positive_int, help="override [image] height")
     r.add_argument("--samples", type=_positive_int, help="override [image] samples per pixel")
     r.add_argument("--threads", type=_positive_int, help="worker threads (default: all cores)")
-    r.add_argument("--exposure", type=_finite_float, default=0.0, help="PNG exposure in EV (x 2^EV)")
+    r.add_argument("--exposure", type=_finite_float, help="PNG exposure in EV (x 2^EV; default 0)")
     r.add_argument(
         "--pass",
         dest="pass_name",
@@ -141,6 +141,10 @@ def _render(args: argparse.Namespace) -> int:
         from .film import OutputError
 
         raise OutputError(f"--pass {args.pass_name}: only for PNG output; {out} will hold every pass as EXR layers")
+    if output_format(out) == "exr" and args.exposure is not None:
+        from .film import OutputError
+
+        raise OutputError(f"--exposure: only for PNG output; {out} stores the linear values, unscaled")
     if not (out.parent if str(out.parent) else Path(".")).is_dir():
         from .film import OutputError
 
@@ -162,7 +166,7 @@ def _render(args: argparse.Namespace) -> int:
         progress.close()
     seconds = time.perf_counter() - start
     if output_format(out) != "exr":
-        write_image(frame, out, exposure=args.exposure, pass_name=args.pass_name)
+        write_image(frame, out, exposure=args.exposure or 0.0, pass_name=args.pass_name)
     if not args.quiet:
         rays = width * height * samples
         print(

@@ -169,6 +169,13 @@ def test_single_pass_is_for_png_only(tmp_path):
     assert len(proc.stderr.strip().splitlines()) == 1 and not out.exists()
 
 
+def test_exposure_is_for_png_only(tmp_path):
+    out = tmp_path / "x.exr"
+    proc = run("render", str(LECTURE), "-o", str(out), "--exposure", "1")
+    assert proc.returncode == 2 and "--exposure" in proc.stderr and "PNG" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and not out.exists()
+
+
 def test_bad_argument_exits_2(tmp_path):
     proc = run("render", str(LECTURE), "--width", "-3")
     assert proc.returncode == 2 and proc.stderr.startswith("error: ")
