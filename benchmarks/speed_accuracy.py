@@ -41,7 +41,6 @@ sys.path.insert(0, str(ROOT))
 import raycaster  # noqa: E402
 from raycaster.accel import Accelerator  # noqa: E402
 from raycaster.reference import compare, render_reference  # noqa: E402
-from raycaster.transform import translate  # noqa: E402
 
 SCENE = ROOT / "scenes" / "primitives.toml"
 OFFSET = 1e7 * np.array([1.0, -0.6, 0.3])
@@ -103,17 +102,6 @@ def with_normals(scene, mode: str):
     s = copy.deepcopy(scene)
     for obj in s.objects:
         obj.normals = mode
-    return s
-
-
-def translated(scene, offset):
-    s = copy.deepcopy(scene)
-    s.camera.eye = s.camera.eye + offset
-    s.camera.look_at = s.camera.look_at + offset
-    for light in s.lights:
-        light.position = light.position + offset
-    for obj in s.objects:
-        obj.transform = translate(offset) @ obj.transform
     return s
 
 
@@ -211,7 +199,7 @@ def run(args) -> tuple[list[Point], list[Point], dict]:
         )  # fmt: skip
         print(f"robust={robust}: {1e3 * total:.1f} ms, edge/vertex rays wrong {100 * cracks:.3f}%  {acc}", flush=True)
 
-    far = translated(base, OFFSET)
+    far = base.translated(OFFSET)
     ref_far, labels_far = render_reference(far, width, height, 1)
     for recenter in (True, False):
         total, render, frame, prep = timed(far, width, height, 1, repeats, recenter=recenter)

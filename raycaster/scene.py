@@ -130,6 +130,26 @@ class Scene:
     objects: list[SceneObject] = field(default_factory=list)
     path: Path | None = None
 
+    def translated(self, offset) -> Scene:
+        """A deep copy with the camera, every light and every object moved by ``offset`` (3,).
+
+        The same picture, placed elsewhere in the world: what the large-coordinate
+        tests and benchmarks compare against the original.
+        """
+        import copy
+
+        from .transform import translate
+
+        offset = np.asarray(offset, dtype=np.float64).reshape(3)
+        moved = copy.deepcopy(self)
+        moved.camera.eye = moved.camera.eye + offset
+        moved.camera.look_at = moved.camera.look_at + offset
+        for light in moved.lights:
+            light.position = light.position + offset
+        for obj in moved.objects:
+            obj.transform = translate(offset) @ obj.transform
+        return moved
+
     def material_of(self, obj: SceneObject) -> Material:
         """The :class:`Material` an object is shaded with when it has no per-face ones."""
         if obj.material is None:

@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-import copy
-
 import numpy as np
 
 import raycaster
 from raycaster import Camera, ImageSettings, Light, Material, Scene, SceneObject, Sphere
 from raycaster.reference import Accuracy, compare, render_reference
-from raycaster.transform import translate
 
 #: The targets of issue 3 (docs/accuracy.md), on pixels hit in both renders and
 #: more than 2 pixels from an outline; mismatches over all pixels.
@@ -55,13 +52,5 @@ def lit_sphere_scene(
 
 
 def translated(scene: Scene, offset) -> Scene:
-    """A deep copy of ``scene`` with camera, lights and objects all moved by ``offset`` (3,)."""
-    offset = np.asarray(offset, dtype=np.float64)
-    moved = copy.deepcopy(scene)
-    moved.camera.eye = moved.camera.eye + offset
-    moved.camera.look_at = moved.camera.look_at + offset
-    for light in moved.lights:
-        light.position = light.position + offset
-    for obj in moved.objects:
-        obj.transform = translate(offset) @ obj.transform
-    return moved
+    """``scene`` with camera, lights and objects all moved by ``offset`` (3,)."""
+    return scene.translated(offset)
