@@ -20,7 +20,7 @@ import numpy as np
 
 from .errors import SceneError
 from .lights import Light
-from .render import PreparedScene, RayResult, prepare, shade_ray
+from .render import PreparedScene, RayResult, prepared_for, render_settings, shade_ray
 from .scene import Scene
 
 
@@ -89,18 +89,13 @@ def probe_pixel(
     >>> p = probe_pixel(scene, 120, 320)  # doctest: +SKIP
     >>> p.result.color, p.result.lights[0]["lambert"]  # doctest: +SKIP
     """
-    # Only None means "the default": a 0 is an error, as in render().
-    width = int((prepared.width if prepared else scene.image.width) if width is None else width)
-    height = int((prepared.height if prepared else scene.image.height) if height is None else height)
-    if width < 1 or height < 1:
-        raise SceneError(f"image: width and height must be at least 1, got {width}, {height}")
+    width, height, _, _ = render_settings(scene, prepared, width, height, None, None)
     if not (0 <= row < height and 0 <= col < width):
         raise SceneError(
             f"pixel (row {row}, col {col}) is outside the {width}x{height} image "
             f"(rows 0..{height - 1}, cols 0..{width - 1})"
         )
-    if prepared is None or (prepared.width, prepared.height) != (width, height) or prepared.scene is not scene:
-        prepared = prepare(scene, width, height)
+    prepared = prepared_for(scene, width, height, prepared)
     origin, direction = scene.camera.pixel_ray(row, col, width, height)
     result = shade_ray(scene, origin, direction, prepared=prepared)
     label = str(scene.path) if scene.path is not None else "scene"

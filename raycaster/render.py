@@ -664,10 +664,9 @@ def render(
     (48, 64, 3)
     """
     start = time.perf_counter()
-    width, height, samples, threads = _settings(scene, prepared, width, height, samples, threads)
+    width, height, samples, threads = render_settings(scene, prepared, width, height, samples, threads)
     check_render_memory(width, height, samples, threads=threads, band_pixels=BAND_PIXELS)  # before any work
-    if prepared is None or (prepared.width, prepared.height) != (width, height) or prepared.scene is not scene:
-        prepared = prepare(scene, width, height)
+    prepared = prepared_for(scene, width, height, prepared)
     # Every pixel is written by its band, so the passes need no filling first.
     frame = _empty_frame(height, width)
     bands = _bands(width, height, samples)
@@ -693,7 +692,7 @@ def render(
     return frame
 
 
-def _settings(scene: Scene, prepared, width, height, samples, threads) -> tuple[int, int, int, int]:
+def render_settings(scene: Scene, prepared, width, height, samples, threads) -> tuple[int, int, int, int]:
     """Width, height, samples and threads of a render: as given, or (None) the defaults.
 
     The defaults are the prepared scene's size, else the scene's ``[image]``, and
@@ -711,6 +710,13 @@ def _settings(scene: Scene, prepared, width, height, samples, threads) -> tuple[
     if threads < 1:
         raise SceneError(f"threads: must be at least 1, got {threads}")
     return width, height, samples, threads
+
+
+def prepared_for(scene: Scene, width: int, height: int, prepared: PreparedScene | None) -> PreparedScene:
+    """``prepared`` if it was made for this scene at this size, else a fresh :func:`prepare`."""
+    if prepared is None or (prepared.width, prepared.height) != (width, height) or prepared.scene is not scene:
+        return prepare(scene, width, height)
+    return prepared
 
 
 def _empty_frame(height: int, width: int) -> Frame:
@@ -825,10 +831,9 @@ def render_to_file(
     if check_output(path, pass_name) != "exr":  # before any work
         frame = render(scene, width, height, samples, threads, prepared=prepared, progress=progress, cancel=cancel)
         return write_image(frame, path, exposure=exposure, pass_name=pass_name)
-    width, height, samples, threads = _settings(scene, prepared, width, height, samples, threads)
+    width, height, samples, threads = render_settings(scene, prepared, width, height, samples, threads)
     check_render_memory(width, height, samples, threads=threads, band_pixels=BAND_PIXELS, streaming=True)
-    if prepared is None or (prepared.width, prepared.height) != (width, height) or prepared.scene is not scene:
-        prepared = prepare(scene, width, height)
+    prepared = prepared_for(scene, width, height, prepared)
     bands = _bands(width, height, samples)
     cancel = cancel or threading.Event()
     ctx = _context(prepared)
