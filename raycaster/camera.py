@@ -133,7 +133,9 @@ class Camera:
         base = np.zeros(3) if relative else self.eye
         if self.type == "perspective":
             d = x[:, None] * u + y[:, None] * v - self.near_distance * w
-            d /= np.linalg.norm(d, axis=1, keepdims=True)
+            # Scaled by the reciprocal norm, as the compiled ray loop does (one
+            # division per ray, and the two stay bit-identical).
+            d *= 1.0 / np.linalg.norm(d, axis=1, keepdims=True)
             o = np.broadcast_to(base, d.shape).copy()
         else:
             o = base + x[:, None] * u + y[:, None] * v

@@ -38,10 +38,11 @@ def _ray(perspective, basis, window, near, width, height, offset, row, col, orig
         dx = x * basis[0, 0] + y * basis[1, 0] - near * basis[2, 0]
         dy = x * basis[0, 1] + y * basis[1, 1] - near * basis[2, 1]
         dz = x * basis[0, 2] + y * basis[1, 2] - near * basis[2, 2]
-        length = math.sqrt(dx * dx + dy * dy + dz * dz)
-        directions[i, 0] = dx / length
-        directions[i, 1] = dy / length
-        directions[i, 2] = dz / length
+        # One division and three products, as generate_rays scales by the reciprocal norm.
+        inv = 1.0 / math.sqrt(dx * dx + dy * dy + dz * dz)
+        directions[i, 0] = dx * inv
+        directions[i, 1] = dy * inv
+        directions[i, 2] = dz * inv
         origins[i, 0] = offset[0]
         origins[i, 1] = offset[1]
         origins[i, 2] = offset[2]
@@ -63,12 +64,46 @@ def camera_rays(perspective, basis, window, near, width, height, offset, rows, c
 
 @jit
 def centre_rays(perspective, basis, window, near, width, height, offset, row0, row1, origins, directions):
-    """Rays through the pixel centres of rows ``row0 .. row1 - 1``, row-major."""
+    """Rays through the pixel centres of rows ``row0 .. row1 - 1``, row-major.
+
+    :func:`_ray`'s arithmetic, term for term (so bit for bit), with what a row or
+    a column shares worked out once: the inner loop is then branch-free and
+    numba vectorises it (3.5 ms per Mpix against 8 ms ray by ray).
+    """
+    left, right, bottom, top = window[0], window[1], window[2], window[3]
+    xs = np.empty(width)
+    for c in range(width):
+        xs[c] = left + (right - left) * ((c + 0.5) / width)
+    ux, uy, uz = basis[0, 0], basis[0, 1], basis[0, 2]
+    vx, vy, vz = basis[1, 0], basis[1, 1], basis[1, 2]
+    nwx, nwy, nwz = near * basis[2, 0], near * basis[2, 1], near * basis[2, 2]
     i = 0
     for r in range(row0, row1):
-        for c in range(width):
-            _ray(perspective, basis, window, near, width, height, offset, r + 0.5, c + 0.5, origins, directions, i)
-            i += 1
+        y = top - (top - bottom) * ((r + 0.5) / height)
+        yx, yy, yz = y * vx, y * vy, y * vz
+        if perspective:
+            for c in range(width):
+                x = xs[c]
+                dx = x * ux + yx - nwx
+                dy = x * uy + yy - nwy
+                dz = x * uz + yz - nwz
+                inv = 1.0 / math.sqrt(dx * dx + dy * dy + dz * dz)
+                directions[i + c, 0] = dx * inv
+                directions[i + c, 1] = dy * inv
+                directions[i + c, 2] = dz * inv
+                origins[i + c, 0] = offset[0]
+                origins[i + c, 1] = offset[1]
+                origins[i + c, 2] = offset[2]
+        else:
+            for c in range(width):
+                x = xs[c]
+                origins[i + c, 0] = x * ux + yx + offset[0]
+                origins[i + c, 1] = x * uy + yy + offset[1]
+                origins[i + c, 2] = x * uz + yz + offset[2]
+                directions[i + c, 0] = -basis[2, 0]
+                directions[i + c, 1] = -basis[2, 1]
+                directions[i + c, 2] = -basis[2, 2]
+        i += width
 
 
 @inline
@@ -140,10 +175,32 @@ def _spot(sx, sy, sz, table, j):
 
 
 @inline
-def shade_lane(px, py, pz, nx, ny, nz, vx, vy, vz, q, rho_a, rho_d, rho_s, alpha, shiny, total_ambient, codes, table):
+def _power(x, a, power):
+    """``x ** a`` for ``0 < x <= 1``: by repeated squaring when ``power >= 0`` (``a`` is that integer).
+
+    ``power`` is :func:`raycaster.render.specular_powers`'s code. libm's ``pow``
+    was a fifth of the fused loop; squaring is exact to well under 1e-13
+    relative for exponents up to 1024 (each squaring at most doubles the
+    relative error of the last), far below the float32 the passes are kept in.
+    """
+    if power < 0:
+        return x**a
+    result = 1.0
+    n = power
+    while n > 0:
+        if n & 1:
+            result *= x
+        x *= x
+        n >>= 1
+    return result
+
+
+@inline
+def shade_lane(px, py, pz, nx, ny, nz, vx, vy, vz, q, rho_a, rho_d, rho_s, alpha, power, total_ambient, codes, table):
     """:func:`raycaster.shading.phong_model` at one point, for every light, in float64.
 
-    ``q`` is the material index; ``shiny[q]`` says whether its ``rho_s`` is non-zero.
+    ``q`` is the material index; ``power[q]`` is -2 where its ``rho_s`` is zero, else
+    how ``phong ** alpha`` is taken (:func:`_power`).
     Returns the ambient, diffuse and specular RGB (9 floats).
     """
     ar = rho_a[q, 0] * total_ambient[0]
@@ -186,8 +243,8 @@ def shade_lane(px, py, pz, nx, ny, nz, vx, vy, vz, q, rho_a, rho_d, rho_s, alpha
         db += kd * (table[j, 8] * rho_d[q, 2])
         # The pow is the dearest step: skip it where the term is 0 anyway (no
         # highlight, or a black I_s rho_s), which adds exactly nothing.
-        if phong > 0.0 and shiny[q] and table[j, 18] != 0.0:
-            ks = scale * phong**a
+        if phong > 0.0 and power[q] != -2 and table[j, 18] != 0.0:
+            ks = scale * _power(phong, a, power[q])
             sr += ks * (table[j, 9] * rho_s[q, 0])
             sg += ks * (table[j, 10] * rho_s[q, 1])
             sb += ks * (table[j, 11] * rho_s[q, 2])
@@ -232,7 +289,7 @@ def surface(geom, prim, bu, bv, ng, tfar, origins, directions, offsets, corner_n
 
 
 @jit
-def shade(point, normal, lanes, directions, mat, rho_a, rho_d, rho_s, alpha, shiny, total_ambient, codes, table):
+def shade(point, normal, lanes, directions, mat, rho_a, rho_d, rho_s, alpha, power, total_ambient, codes, table):
     """:func:`shade_lane` over the lanes of a surface record; ``v = -directions[lanes]``."""
     m = point.shape[0]
     ambient = np.empty((m, 3))
@@ -243,7 +300,7 @@ def shade(point, normal, lanes, directions, mat, rho_a, rho_d, rho_s, alpha, shi
         ar, ag, ab, dr, dg, db, sr, sg, sb = shade_lane(
             point[k, 0], point[k, 1], point[k, 2], normal[k, 0], normal[k, 1], normal[k, 2],
             -np.float64(directions[i, 0]), -np.float64(directions[i, 1]), -np.float64(directions[i, 2]),
-            mat[k], rho_a, rho_d, rho_s, alpha, shiny, total_ambient, codes, table,
+            mat[k], rho_a, rho_d, rho_s, alpha, power, total_ambient, codes, table,
         )  # fmt: skip
         ambient[k, 0], ambient[k, 1], ambient[k, 2] = ar, ag, ab
         diffuse[k, 0], diffuse[k, 1], diffuse[k, 2] = dr, dg, db
@@ -318,7 +375,7 @@ def film(
 @jit
 def render_band(
     samples, geom, prim, bu, bv, ng, tfar, origins, directions,
-    offsets, corner_normals, flat, material, rho_a, rho_d, rho_s, alpha, shiny, total_ambient, codes, table,
+    offsets, corner_normals, flat, material, rho_a, rho_d, rho_s, alpha, power, total_ambient, codes, table,
     eye, w, background,
     color_out, alpha_out, depth_out, normal_out, ambient_out, diffuse_out, specular_out,
 ):  # fmt: skip
@@ -405,12 +462,12 @@ def render_band(
                 dr += kd * (table[j, 6] * rho_d[q, 0])
                 dg += kd * (table[j, 7] * rho_d[q, 1])
                 db += kd * (table[j, 8] * rho_d[q, 2])
-                if n_dot_s > 0.0 and shiny[q] and table[j, 18] != 0.0:
+                if n_dot_s > 0.0 and power[q] != -2 and table[j, 18] != 0.0:
                     r_dot_v = (2.0 * n_dot_s * nx - sx) * vx + (2.0 * n_dot_s * ny - sy) * vy
                     r_dot_v = r_dot_v + (2.0 * n_dot_s * nz - sz) * vz
                     phong = min(max(r_dot_v, 0.0), 1.0)
                     if phong > 0.0:
-                        ks = f * phong ** alpha[q]
+                        ks = f * _power(phong, alpha[q], power[q])
                         sr += ks * (table[j, 9] * rho_s[q, 0])
                         sg += ks * (table[j, 10] * rho_s[q, 1])
                         sb += ks * (table[j, 11] * rho_s[q, 2])

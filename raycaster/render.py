@@ -369,7 +369,7 @@ def shade_surface(
         codes, table = kernels.pack_lights(prep.lights)
         ambient, diffuse, specular = kern.shade(
             surf.point, surf.normal, surf.lanes, d, m,
-            prep.rho_a, prep.rho_d, prep.rho_s, prep.alpha, _shiny(prep), _total_ambient(prep), codes, table,
+            prep.rho_a, prep.rho_d, prep.rho_s, prep.alpha, specular_powers(prep), _total_ambient(prep), codes, table,
         )  # fmt: skip
         if keep_terms:
             terms = _phong(prep, surf, d, keep_terms=True)[3]
@@ -451,7 +451,7 @@ class _BandContext:
     offset: np.ndarray  # camera eye relative to the BVH frame (zero when recentred)
     codes: np.ndarray
     table: np.ndarray
-    shiny: np.ndarray
+    power: np.ndarray
     total_ambient: np.ndarray
     fused: bool
 
@@ -469,7 +469,7 @@ def _context(prep: PreparedScene) -> _BandContext:
         offset=cam.eye - prep.origin,
         codes=codes,
         table=table,
-        shiny=_shiny(prep),
+        power=specular_powers(prep),
         total_ambient=_total_ambient(prep),
         # No hit needs refining onto a quadric: surface, shading and film in one pass.
         fused=kern is not None and not prep.any_curved and not prep.accel.empty,
@@ -570,7 +570,7 @@ def _shade_rays(prep: PreparedScene, ctx: _BandContext, origins, directions, sam
         kern.render_band(
             samples, hits["geomID"], hits["primID"], hits["u"], hits["v"], hits["Ng"], hits["tfar"],
             origins, directions, prep.offsets, prep.corner_normals, prep.flat, prep.material,
-            prep.rho_a, prep.rho_d, prep.rho_s, prep.alpha, ctx.shiny, ctx.total_ambient, ctx.codes, ctx.table,
+            prep.rho_a, prep.rho_d, prep.rho_s, prep.alpha, ctx.power, ctx.total_ambient, ctx.codes, ctx.table,
             eye, w, background,
             out.color, out.alpha, out.depth, out.normal, out.ambient, out.diffuse, out.specular,
         )  # fmt: skip
@@ -586,9 +586,21 @@ def _shade_rays(prep: PreparedScene, ctx: _BandContext, origins, directions, sam
     )  # fmt: skip
 
 
-def _shiny(prep: PreparedScene) -> np.ndarray:
-    """(K,) bool: materials with a non-zero ``rho_s`` (the others need no ``phong ** alpha``)."""
-    return np.any(prep.rho_s != 0, axis=1)
+#: The largest integral shininess the compiled loops raise to by repeated squaring.
+MAX_SQUARED_POWER = 1024
+
+
+def specular_powers(prep: PreparedScene) -> np.ndarray:
+    """(K,) int64: how the compiled loops take each material's ``phong ** alpha``.
+
+    -2 where ``rho_s`` is zero (no specular term, no power at all); the integer
+    ``alpha`` where it is integral and at most :data:`MAX_SQUARED_POWER` (by
+    repeated squaring, see ``kernels_numba._power``); -1 otherwise (libm's pow).
+    """
+    alpha = prep.alpha
+    integral = (alpha == np.floor(alpha)) & (alpha >= 0) & (alpha <= MAX_SQUARED_POWER)
+    power = np.where(integral, np.where(integral, alpha, 0).astype(np.int64), -1)
+    return np.where(np.any(prep.rho_s != 0, axis=1), power, -2).astype(np.int64)
 
 
 def _total_ambient(prep: PreparedScene) -> np.ndarray:
@@ -631,6 +643,7 @@ def render(
     prepared: PreparedScene | None = None,
     progress: Callable[[int, int], None] | None = None,
     cancel: threading.Event | None = None,
+    out: Frame | None = None,
 ) -> Frame:
     """Render a scene to a :class:`Frame` with every pass.
 
@@ -650,10 +663,17 @@ def render(
     cancel : threading.Event, optional
         Set it (e.g. from a signal handler) to stop the render; bands not yet
         started are skipped and :class:`KeyboardInterrupt` is raised.
+    out : Frame, optional
+        A frame of this size to render into (every pixel of every pass is
+        overwritten, the metadata replaced), e.g. a previous render's. Repeated
+        renders (an animation, a parameter sweep) then reuse its memory instead
+        of page-faulting 60 bytes per pixel afresh: about 15 ms per Mpix here
+        (``docs/performance.md``). Its passes must be C-contiguous float32.
 
     Returns
     -------
     Frame
+        ``out`` when given, else a new frame.
 
     Examples
     --------
@@ -665,10 +685,13 @@ def render(
     """
     start = time.perf_counter()
     width, height, samples, threads = render_settings(scene, prepared, width, height, samples, threads)
-    check_render_memory(width, height, samples, threads=threads, band_pixels=BAND_PIXELS)  # before any work
+    if out is not None:
+        _check_out(out, height, width)
+    # Before any work; a given frame needs no room, only the bands do (as when streaming).
+    check_render_memory(width, height, samples, threads=threads, band_pixels=BAND_PIXELS, streaming=out is not None)
     prepared = prepared_for(scene, width, height, prepared)
     # Every pixel is written by its band, so the passes need no filling first.
-    frame = _empty_frame(height, width)
+    frame = _empty_frame(height, width) if out is None else out
     bands = _bands(width, height, samples)
     cancel = cancel or threading.Event()
     ctx = _context(prepared)
@@ -717,6 +740,19 @@ def prepared_for(scene: Scene, width: int, height: int, prepared: PreparedScene 
     if prepared is None or (prepared.width, prepared.height) != (width, height) or prepared.scene is not scene:
         return prepare(scene, width, height)
     return prepared
+
+
+def _check_out(frame: Frame, height: int, width: int) -> None:
+    """Raise ValueError, naming the pass, unless the bands can write into ``frame``'s passes in place."""
+    for name, channels in (("color", 3), ("alpha", 0), ("depth", 0), ("normal", 3), ("ambient", 3),
+                           ("diffuse", 3), ("specular", 3)):  # fmt: skip
+        a = getattr(frame, name)
+        shape = (height, width, channels) if channels else (height, width)
+        if not isinstance(a, np.ndarray) or a.shape != shape or a.dtype != np.float32:
+            got = f"{a.dtype} {a.shape}" if isinstance(a, np.ndarray) else type(a).__name__
+            raise ValueError(f"out.{name}: must be float32 of shape {shape} for this render, got {got}")
+        if not (a.flags.c_contiguous and a.flags.writeable):
+            raise ValueError(f"out.{name}: must be a writeable C-contiguous array (the bands write into it in place)")
 
 
 def _empty_frame(height: int, width: int) -> Frame:

@@ -97,13 +97,17 @@ def test_surface_and_shade_kernels_match_numpy_lane_for_lane(monkeypatch):
         np.testing.assert_allclose(a, b, atol=1e-12)
 
 
-def test_float32_rays_are_the_float64_camera_rays_rounded():
-    scene = load("lecture")
-    prep = raycaster.prepare(scene, 50, 20)
+@pytest.mark.parametrize("samples", [1, 3])
+@pytest.mark.parametrize("name", ["lecture", "orthographic"])
+def test_float32_rays_are_the_float64_camera_rays_rounded(name, samples):
+    """The renderer's float32 rays (compiled or numpy) are Camera.generate_rays rounded once, bit for bit."""
+    scene = load(name)
+    width, height = 333, 97
+    prep = raycaster.prepare(scene, width, height)
     ctx = render_module._context(prep)
-    o32, d32 = render_module._band_rays(prep, 3, 9, 1, 0, ctx)
-    rows, cols = render_module.pixel_samples(3, 9, 50, 1, 0)
-    o, d = scene.camera.generate_rays(rows, cols, 50, 20, relative=True)
+    o32, d32 = render_module._band_rays(prep, 3, 90, samples, 7, ctx)
+    rows, cols = render_module.pixel_samples(3, 90, width, samples, 7)
+    o, d = scene.camera.generate_rays(rows, cols, width, height, relative=True)
     assert o32.dtype == d32.dtype == np.float32
     np.testing.assert_array_equal(d32, d.astype(np.float32))
     np.testing.assert_array_equal(o32, o.astype(np.float32))
@@ -207,3 +211,58 @@ def test_numba_switch_reads_any_spelling_of_off(value, monkeypatch):
     monkeypatch.setenv("RAYCASTER_NUMBA", value)
     assert not kernels.enabled()
     assert kernels.get() is None
+
+
+@needs_numba
+def test_integral_shininess_by_squaring_matches_pow():
+    """The compiled loops raise phong to an integral shininess by repeated squaring;
+    libm's pow (numpy's ``**``) is the independent answer, to 1e-13 relative."""
+    power = kernels.get()._power
+    rng = np.random.default_rng(5)
+    xs = np.concatenate([rng.random(200), 1.0 - rng.random(50) * 1e-6, [1.0, 0.5, 1e-3]])
+    for n in [0, 1, 2, 3, 5, 30, 64, 100, 333, 1000, 1024]:
+        for x in xs:
+            want = float(x) ** n
+            got = power(float(x), float(n), n)
+            assert abs(got - want) <= 1e-13 * want + 1e-300, (x, n, got, want)
+    # -1: not integral (or too large), so pow itself.
+    assert power(0.7, 2.5, -1) == 0.7**2.5
+
+
+def test_specular_power_codes():
+    scene = load("lecture")
+    prep = raycaster.prepare(scene, 8, 4)
+    prep.alpha = np.array([0.0, 30.0, 2.5, 1024.0, 1025.0, 40.0])
+    prep.rho_s = np.array([[1.0, 0, 0]] * 5 + [[0.0, 0, 0]])
+    np.testing.assert_array_equal(render_module.specular_powers(prep), [0, 30, -1, 1024, -1, -2])
+
+
+def test_render_into_a_given_frame_reuses_it_and_matches_a_fresh_render():
+    scene = load("mesh")
+    prep = raycaster.prepare(scene, 48, 32)
+    fresh = raycaster.render(scene, 48, 32, 2, 2, prepared=prep)
+    # A frame of garbage: every pixel of every pass must be overwritten.
+    out = render_module._empty_frame(32, 48)
+    for name in PASSES:
+        getattr(out, name)[...] = np.nan
+    got = raycaster.render(scene, 48, 32, 2, 2, prepared=prep, out=out)
+    assert got is out
+    for name in PASSES:
+        np.testing.assert_array_equal(getattr(got, name), getattr(fresh, name), err_msg=name)
+    assert got.metadata["raycaster:samples"] == 2
+
+
+@pytest.mark.parametrize(
+    "spoil, message",
+    [
+        (lambda f: setattr(f, "depth", np.zeros((32, 47), np.float32)), "out.depth: must be float32 of shape (32, 48)"),
+        (lambda f: setattr(f, "color", f.color.astype(np.float64)), "out.color: must be float32"),
+        (lambda f: setattr(f, "normal", np.zeros((48, 32, 3), np.float32).transpose(1, 0, 2)), "C-contiguous"),
+    ],
+)
+def test_render_into_a_wrong_frame_is_refused_before_any_work(spoil, message):
+    scene = load("mesh")
+    out = render_module._empty_frame(32, 48)
+    spoil(out)
+    with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        raycaster.render(scene, 48, 32, 1, 1, out=out)
