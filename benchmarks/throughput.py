@@ -8,8 +8,9 @@ Prints Markdown tables (docs/performance.md is pasted from them):
 1. Mrays/s on a 1024 x 1024 view of an 81,920-triangle icosphere (about half the
    pixels hit): the bare embreex loop (``EmbreeScene.run`` with ``output=1`` on
    the renderer's own rays and bands), our render with every pass (file writing
-   excluded), Open3D ``RaycastingScene.cast_rays`` and Mitsuba 3 ``scalar_rgb``
-   ``direct`` at 1 spp, each at 1 and 2 threads where it can be told; then the ratios.
+   excluded) into a fresh frame and into a reused one (``render(out=...)``),
+   Open3D ``RaycastingScene.cast_rays`` and Mitsuba 3 ``scalar_rgb`` ``direct`` at
+   1 spp, each at 1 and 2 threads where it can be told; then the ratios.
 2. Time against pixels, 256^2 to 4096^2 (2 threads).
 3. Mesh load and BVH build against triangles: icosphere levels and the real
    meshes in ``../shared/data`` where present, with embreex's vertex/index copy
@@ -93,7 +94,10 @@ def bare_embree(prep, bands, threads: int) -> None:
             run(o, d)
     else:
         with ThreadPoolExecutor(threads) as pool:
-            list(pool.map(lambda od: run(*od), bands))
+            # Drop each band's answer as it comes, as the 1-thread loop does: holding
+            # them all would page-fault fresh memory for every band and slow the loop.
+            for _ in pool.map(lambda od: run(*od), bands):
+                pass
 
 
 def open3d_peer(mesh, rays: np.ndarray, repeats: int) -> dict:
@@ -154,13 +158,16 @@ def throughput(quick: bool) -> dict:
     rays = w * h
     hit = sum(int((prep.accel.run(o, d)["geomID"] >= 0).sum()) for o, d in bands) / rays
     res = {"size": (w, h), "triangles": prep.triangle_count, "hit": hit, "rays": rays}
+    film = raycaster.render(scene, w, h, 1, 2, prepared=prep)
     for threads in (1, 2):
-        # Interleave the two so that a neighbour's load falls on both alike.
-        bare, ours = [], []
+        # Interleave the three so that a neighbour's load falls on all alike.
+        bare, ours, reuse = [], [], []
         for _ in range(repeats):
             bare.append(median_time(lambda t=threads: bare_embree(prep, bands, t), 1))
             ours.append(median_time(lambda t=threads: raycaster.render(scene, w, h, 1, t, prepared=prep), 1))
+            reuse.append(median_time(lambda t=threads: raycaster.render(scene, w, h, 1, t, prepared=prep, out=film), 1))
         res[f"bare{threads}"], res[f"ours{threads}"] = float(np.median(bare)), float(np.median(ours))
+        res[f"reuse{threads}"] = float(np.median(reuse))
     o = np.concatenate([b[0] for b in bands])
     d = np.concatenate([b[1] for b in bands])
     res["open3d"] = open3d_peer(mesh, np.hstack([o, d]).astype(np.float32), repeats)
@@ -304,6 +311,9 @@ def main(argv: list[str] | None = None) -> None:
     for threads in (1, 2):
         print(f"| raycaster render, all passes | {threads} | {t[f'ours{threads}']:.3f} | "
               f"{mrays(rays, t[f'ours{threads}'])} |")  # fmt: skip
+    for threads in (1, 2):
+        print(f"| raycaster render, all passes, into a reused frame (`out=`) | {threads} | "
+              f"{t[f'reuse{threads}']:.3f} | {mrays(rays, t[f'reuse{threads}'])} |")  # fmt: skip
     o3 = t["open3d"]
     if "skipped" in o3:
         print(f"| Open3D `cast_rays` | - | skipped: {o3['skipped']} | |")
@@ -320,7 +330,11 @@ def main(argv: list[str] | None = None) -> None:
     for threads in (1, 2):
         print(f"| render / bare embreex, {threads} thread{'s' * (threads > 1)} | "
               f"{t[f'bare{threads}'] / t[f'ours{threads}']:.2f} | >= 0.75 |")  # fmt: skip
+    for threads in (1, 2):
+        print(f"| render into a reused frame / bare embreex, {threads} thread{'s' * (threads > 1)} | "
+              f"{t[f'bare{threads}'] / t[f'reuse{threads}']:.2f} | >= 0.75 |")  # fmt: skip
     print(f"| render speed-up, 2 threads over 1 | {t['ours1'] / t['ours2']:.2f} | >= 1.7 |")
+    print(f"| render into a reused frame, speed-up, 2 threads over 1 | {t['reuse1'] / t['reuse2']:.2f} | >= 1.7 |")
     print(f"| bare embreex speed-up, 2 threads over 1 | {t['bare1'] / t['bare2']:.2f} | (the ceiling) |")
     if "skipped" not in mi:
         print(f"| render / Mitsuba `direct`, 2 threads | {mi[2] / t['ours2']:.2f}x faster | > 1 |")
