@@ -175,15 +175,29 @@ def throughput(quick: bool) -> dict:
     return res
 
 
-def pixel_scaling(quick: bool) -> list[tuple[int, float]]:
+def pixel_scaling(quick: bool) -> list[tuple[int, float, float]]:
+    """(side, seconds into a fresh frame, seconds into a reused frame) per square image size."""
     mesh = icosphere(6)
     out = []
     for side in (256, 512, 1024) if quick else (256, 512, 1024, 2048, 4096):
         scene = mesh_scene(mesh, side, side)
         prep = raycaster.prepare(scene, side, side)
-        seconds = median_time(lambda s=scene, p=prep, n=side: raycaster.render(s, n, n, 1, 2, prepared=p), 3)
-        out.append((side, seconds))
+        film = raycaster.render(scene, side, side, 1, 2, prepared=prep)
+        fresh = median_time(lambda s=scene, p=prep, n=side: raycaster.render(s, n, n, 1, 2, prepared=p), 3)
+        reuse = median_time(
+            lambda s=scene, p=prep, n=side, f=film: raycaster.render(s, n, n, 1, 2, prepared=p, out=f), 3
+        )
+        del film
+        out.append((side, fresh, reuse))
     return out
+
+
+def linear_fit(rows: list[tuple[float, float]]) -> tuple[float, float, float]:
+    """Least-squares ``seconds = a + b * Mpix``; returns a, b and the largest relative deviation from it."""
+    mp = np.array([r[0] for r in rows])
+    sec = np.array([r[1] for r in rows])
+    b, a = np.polyfit(mp, sec, 1)
+    return float(a), float(b), float(np.max(np.abs(sec - (a + b * mp)) / sec))
 
 
 def build_times(name: str, load, width: int = 512) -> dict:
@@ -342,11 +356,16 @@ def main(argv: list[str] | None = None) -> None:
         print(f"| render / Open3D `cast_rays` (intersection only), 2 threads | {o3[2] / t['ours2']:.2f} | |")
 
     print("\n## Time against pixels (2 threads, same icosphere)\n")
-    print("| image | Mpix | seconds | Mrays/s | seconds per Mpix |")
-    print("| --- | ---: | ---: | ---: | ---: |")
-    for side, seconds in pixel_scaling(quick):
+    print("| image | Mpix | fresh frame s | s per Mpix | reused frame s | s per Mpix | Mrays/s (reused) |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+    scaling = pixel_scaling(quick)
+    for side, fresh, reuse in scaling:
         mp = side * side / 1e6
-        print(f"| {side}x{side} | {mp:.2f} | {seconds:.3f} | {mrays(side * side, seconds)} | {seconds / mp:.3f} |")
+        print(f"| {side}x{side} | {mp:.2f} | {fresh:.3f} | {fresh / mp:.3f} | {reuse:.3f} | {reuse / mp:.3f} | "
+              f"{mrays(side * side, reuse)} |")  # fmt: skip
+    for label, k in (("fresh frame", 1), ("reused frame", 2)):
+        a, b, dev = linear_fit([(row[0] ** 2 / 1e6, row[k]) for row in scaling])
+        print(f"\nFit, {label}: seconds = {a * 1e3:.1f} ms + {b:.4f} s x Mpix; largest deviation {dev:.0%}")
 
     print("\n## Load and build against triangles\n")
     print("prepare = ours (tessellation/transforms, normal and material tables) + embreex copy loop + Embree build.\n")

@@ -1,0 +1,105 @@
+"""Smoke tests of the benchmark scripts: each runs to the end in its ``--quick`` mode and prints finite numbers.
+
+Nothing here asserts on a time: timings on a shared machine say nothing about
+correctness, and a benchmark is what prints them (``docs/performance.md``).
+Peers that are not installed (Open3D, Mitsuba 3: the ``bench`` extra) must be
+reported as skipped, not crash the script.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+#: A number as the scripts print them: 0.123, 15.78, 81,920, 2.98e-07, 6.924%, 1.81x.
+NUMBER = re.compile(r"^[-+]?\d[\d,]*(?:\.\d+)?(?:e[-+]?\d+)?(?:%|x faster|x)?(?: \(Mpix/s\))?$")
+NON_FINITE = re.compile(r"\b(?:nan|inf|-inf)\b", re.IGNORECASE)
+
+
+def run_script(name: str, *args: str, cwd: Path) -> str:
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / name), *args],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        cwd=cwd,
+    )
+    assert done.returncode == 0, f"{name} failed:\n{done.stderr[-3000:]}"
+    return done.stdout
+
+
+def value(cell: str) -> float:
+    """The number in a printed cell ("81,920" -> 81920.0, "1.81x faster" -> 1.81, "6.9%" -> 6.9)."""
+    return float(re.match(r"[-+]?\d[\d,]*(?:\.\d+)?(?:e[-+]?\d+)?", cell).group(0).replace(",", ""))
+
+
+def table_rows(text: str) -> list[list[str]]:
+    rows = []
+    for line in text.splitlines():
+        if line.startswith("|") and not set(line) <= set("|-: "):
+            rows.append([c.strip() for c in line.strip("|").split("|")])
+    return rows
+
+
+@pytest.fixture(scope="module")
+def throughput_output(tmp_path_factory) -> str:
+    return run_script("throughput.py", "--quick", cwd=tmp_path_factory.mktemp("throughput"))
+
+
+def test_throughput_quick_prints_every_table(throughput_output):
+    out = throughput_output
+    for heading in (
+        "## Throughput",
+        "## Time against pixels",
+        "## Load and build against triangles",
+        "## Peak memory",
+        "## Start-up",
+    ):
+        assert heading in out, heading
+    assert not NON_FINITE.search(out), "a non-finite number was printed"
+
+
+def test_throughput_quick_numbers_are_finite_and_positive(throughput_output):
+    rows = table_rows(throughput_output)
+    numbers = 0
+    for row in rows:
+        for cell in row[1:]:
+            if NUMBER.match(cell):
+                x = value(cell)
+                assert math.isfinite(x) and x >= 0, row
+                numbers += 1
+    assert numbers > 60
+    by_name = {}
+    for row in rows:
+        by_name.setdefault(row[0], []).append(row)
+    # The rows the issue asks for, each with its seconds and Mrays/s, on 1 and 2 threads.
+    for what in ("bare embreex `run(output=1)`", "raycaster render, all passes"):
+        got = by_name[what]
+        assert [r[1] for r in got] == ["1", "2"]
+        for r in got:
+            assert value(r[2]) > 0 and value(r[3]) > 0
+    for ratio in ("render / bare embreex, 1 thread", "render / bare embreex, 2 threads",
+                  "render speed-up, 2 threads over 1"):  # fmt: skip
+        assert value(by_name[ratio][0][1]) > 0
+    # A peer is either measured or said to be skipped.
+    for peer in ("Open3D `cast_rays`", "Mitsuba 3 `scalar_rgb` `direct`, 1 spp"):
+        cells = " ".join(" ".join(r) for r in by_name[peer])
+        assert "skipped" in cells or all(value(r[2]) > 0 for r in by_name[peer])
+    fits = re.findall(r"Fit, (fresh|reused) frame: seconds = (\S+) ms \+ (\S+) s x Mpix", throughput_output)
+    assert len(fits) == 2 and all(math.isfinite(float(b)) for _, _, b in fits)
+
+
+def test_speed_accuracy_quick_writes_its_chart_and_table(tmp_path):
+    out = run_script("speed_accuracy.py", "--quick", "--out", str(tmp_path), cwd=tmp_path)
+    assert not NON_FINITE.search(out)
+    maes = [float(m) for m in re.findall(r"MAE (\S+)", out)]
+    assert len(maes) >= 10 and all(math.isfinite(m) and m >= 0 for m in maes)
+    png, md = tmp_path / "speed-vs-accuracy.png", tmp_path / "speed-vs-accuracy.md"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "|" in md.read_text()
