@@ -85,7 +85,7 @@ class Frame:
         )
 
     def exr_channels(self) -> tuple[list[str], np.ndarray]:
-        """Channel names and the (H, W, 15) float32 array of every pass, in EXR order."""
+        """Channel names and the (H, W, 17) float32 array of every pass, in EXR order."""
         names = ["R", "G", "B", "A", "Z", "N.X", "N.Y", "N.Z"]
         names += [f"{layer}.{c}" for layer in ("ambient", "diffuse", "specular") for c in "RGB"]
         data = np.concatenate(
@@ -303,10 +303,17 @@ def _ends_with_iend(path: Path) -> bool:
         return f.read() == b"\x00\x00\x00\x00IEND\xaeB`\x82"
 
 
+#: Scanlines handed to OpenEXR per write in :class:`StreamingEXR`: several of its
+#: 16-row zip blocks at once, which it compresses on its own threads in parallel.
+#: One block per write (a 1024-wide band) wrote at half the speed.
+CHUNK_ROWS = 64
+
+
 class StreamingEXR:
     """An EXR of every pass, written band by band, top to bottom, as bands finish.
 
-    OpenImageIO's ``write_scanlines`` hands each band to OpenEXR, which
+    Bands are gathered into chunks of at least :data:`CHUNK_ROWS` rows, and
+    OpenImageIO's ``write_scanlines`` hands each chunk to OpenEXR, which
     compresses and writes it in blocks of 16 scanlines: no full-resolution pass
     is ever held. Use as a context manager; the file is complete once it exits.
 
@@ -325,7 +332,9 @@ class StreamingEXR:
         self.path, self.width, self.height, self.metadata = Path(path), width, height, metadata
         self.final = final or self.path
         self.out = None
-        self.next_row = 0
+        self.next_row = 0  # the first row not yet given to write_rows
+        self._pending: list[np.ndarray] = []  # (rows, width, 17) pieces from row self._written on
+        self._written = 0  # rows handed to OpenEXR
 
     def __enter__(self) -> StreamingEXR:
         import OpenImageIO as oiio
@@ -344,14 +353,27 @@ class StreamingEXR:
         if row0 != self.next_row:
             raise ValueError(f"bands must be written in order: expected row {self.next_row}, got {row0}")
         _, data = band.exr_channels()
-        row1 = row0 + band.height
-        if not self.out.write_scanlines(row0, row1, 0, np.ascontiguousarray(data)):
+        self._pending.append(data)
+        self.next_row = row0 + band.height
+        if self.next_row - self._written >= CHUNK_ROWS:
+            self._flush()
+
+    def _flush(self) -> None:
+        if not self._pending:
+            return
+        data = self._pending[0] if len(self._pending) == 1 else np.concatenate(self._pending)
+        self._pending = []
+        if not self.out.write_scanlines(self._written, self.next_row, 0, np.ascontiguousarray(data)):
             raise OutputError(f"{self.final}: writing failed: {self.out.geterror() or 'disk full?'}")
-        self.next_row = row1
+        self._written = self.next_row
 
     def __exit__(self, exc_type, exc, tb) -> bool:
-        ok = self.out.close()
-        if exc_type is None and (not ok or self.next_row != self.height):
+        try:
+            if exc_type is None:
+                self._flush()
+        finally:
+            ok = self.out.close()
+        if exc_type is None and (not ok or self._written != self.height):
             raise OutputError(f"{self.final}: writing failed: {self.out.geterror() or 'incomplete image'}")
         return False
 

@@ -156,11 +156,14 @@ def test_reused_prepared_scene_skips_prepare_and_gives_the_same_frame(monkeypatc
 
 @pytest.mark.parametrize(("name", "samples"), [("lecture", 1), ("mesh", 3)])  # unfused and fused bands
 @pytest.mark.parametrize("threads", [1, 2])
-def test_streamed_exr_equals_in_memory_exr(tmp_path, threads, name, samples, monkeypatch):
+@pytest.mark.parametrize("chunk_rows", [5, 64])
+def test_streamed_exr_equals_in_memory_exr(tmp_path, threads, name, samples, chunk_rows, monkeypatch):
     import OpenImageIO as oiio
 
-    # Small bands so that the stream really is many bands.
+    # Small bands (3 rows) so that the stream really is many bands; chunks of 5
+    # rows are written as 6, 6, ... rows (whole bands), the last one short.
     monkeypatch.setattr(render_module, "BAND_PIXELS", 300)
+    monkeypatch.setattr(sys.modules["raycaster.film"], "CHUNK_ROWS", chunk_rows)
     scene = load(name)
     streamed = render_module.render_to_file(scene, tmp_path / "s.exr", 100, 37, samples, threads)
     frame = raycaster.render(scene, 100, 37, samples, threads)
