@@ -103,3 +103,16 @@ def test_speed_accuracy_quick_writes_its_chart_and_table(tmp_path):
     png, md = tmp_path / "speed-vs-accuracy.png", tmp_path / "speed-vs-accuracy.md"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "|" in md.read_text()
+
+
+def test_profile_render_quick_prints_its_stage_table(tmp_path):
+    from raycaster import kernels
+
+    if kernels.get() is None:
+        pytest.skip("profile_render.py profiles the fused numba path; numba is absent or RAYCASTER_NUMBA=0")
+    out = run_script("profile_render.py", "--quick", cwd=tmp_path)
+    assert not NON_FINITE.search(out)
+    rows = {r[0]: r[1:] for r in table_rows(out)}
+    for stage in ("camera rays", "Embree run(output=1)", "fused kernel (surface, shading, film)", "total"):
+        assert all(value(c) > 0 for c in rows[stage]), stage
+    assert value(rows["bare embreex `run(output=1)`, same rays and bands"][0]) > 0
