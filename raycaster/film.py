@@ -84,8 +84,12 @@ class Frame:
             specular=np.zeros((height, width, 3), np.float32),
         )
 
-    def exr_channels(self) -> tuple[list[str], np.ndarray]:
-        """Channel names and the (H, W, 17) float32 array of every pass, in EXR order."""
+    def exr_channels(self, out: np.ndarray | None = None) -> tuple[list[str], np.ndarray]:
+        """Channel names and the (H, W, 17) float32 array of every pass, in EXR order.
+
+        ``out``, a C-contiguous (H, W, 17) float32 array, receives the channels
+        instead of a new array (and is returned).
+        """
         names = ["R", "G", "B", "A", "Z", "N.X", "N.Y", "N.Z"]
         names += [f"{layer}.{c}" for layer in ("ambient", "diffuse", "specular") for c in "RGB"]
         data = np.concatenate(
@@ -99,7 +103,9 @@ class Frame:
                 self.specular,
             ],
             axis=-1,
-        ).astype(np.float32, copy=False)
+            out=out,
+            dtype=None if out is not None else np.float32,
+        )
         return names, data
 
 
@@ -303,10 +309,11 @@ def _ends_with_iend(path: Path) -> bool:
         return f.read() == b"\x00\x00\x00\x00IEND\xaeB`\x82"
 
 
-#: Scanlines handed to OpenEXR per write in :class:`StreamingEXR`: several of its
-#: 16-row zip blocks at once, which it compresses on its own threads in parallel.
-#: One block per write (a 1024-wide band) wrote at half the speed.
-CHUNK_ROWS = 64
+#: Scanlines handed to OpenEXR per write in :class:`StreamingEXR`: one 16-row zip
+#: block per core (at least two), which OpenEXR compresses on its own threads in
+#: parallel. One block per write (a 1024-wide band) wrote at half the speed on
+#: two cores; 32 rows there were as fast as 64 or 128.
+CHUNK_ROWS = 16 * max(2, min(os.cpu_count() or 1, 16))
 
 
 class StreamingEXR:
@@ -333,8 +340,8 @@ class StreamingEXR:
         self.final = final or self.path
         self.out = None
         self.next_row = 0  # the first row not yet given to write_rows
-        self._pending: list[np.ndarray] = []  # (rows, width, 17) pieces from row self._written on
-        self._written = 0  # rows handed to OpenEXR
+        self._written = 0  # rows handed to OpenEXR; rows _written .. next_row wait in _chunk
+        self._chunk: np.ndarray | None = None  # (CHUNK_ROWS, width, 17) float32, allocated once
 
     def __enter__(self) -> StreamingEXR:
         import OpenImageIO as oiio
@@ -352,20 +359,30 @@ class StreamingEXR:
         """Write ``band`` (a :class:`Frame` of whole rows) as rows ``row0 ..``; bands must come in order."""
         if row0 != self.next_row:
             raise ValueError(f"bands must be written in order: expected row {self.next_row}, got {row0}")
-        _, data = band.exr_channels()
-        self._pending.append(data)
-        self.next_row = row0 + band.height
-        if self.next_row - self._written >= CHUNK_ROWS:
+        if self._chunk is None:
+            self._chunk = np.empty((CHUNK_ROWS, self.width, 17), np.float32)
+        rows = band.height
+        if self.next_row - self._written + rows > self._chunk.shape[0]:
+            self._flush()  # no room: write what waits first
+        if rows >= self._chunk.shape[0]:
+            # A band of a chunk or more (a narrow image) goes to OpenEXR directly.
+            self._write(row0, row0 + rows, band.exr_channels()[1])
+            self.next_row = self._written = row0 + rows
+            return
+        start = self.next_row - self._written
+        band.exr_channels(out=self._chunk[start : start + rows])
+        self.next_row = row0 + rows
+        if self.next_row - self._written == self._chunk.shape[0]:
             self._flush()
 
     def _flush(self) -> None:
-        if not self._pending:
-            return
-        data = self._pending[0] if len(self._pending) == 1 else np.concatenate(self._pending)
-        self._pending = []
-        if not self.out.write_scanlines(self._written, self.next_row, 0, np.ascontiguousarray(data)):
+        if self.next_row > self._written:
+            self._write(self._written, self.next_row, self._chunk[: self.next_row - self._written])
+            self._written = self.next_row
+
+    def _write(self, row0: int, row1: int, data: np.ndarray) -> None:
+        if not self.out.write_scanlines(row0, row1, 0, np.ascontiguousarray(data)):
             raise OutputError(f"{self.final}: writing failed: {self.out.geterror() or 'disk full?'}")
-        self._written = self.next_row
 
     def __exit__(self, exc_type, exc, tb) -> bool:
         try:

@@ -156,12 +156,13 @@ def test_reused_prepared_scene_skips_prepare_and_gives_the_same_frame(monkeypatc
 
 @pytest.mark.parametrize(("name", "samples"), [("lecture", 1), ("mesh", 3)])  # unfused and fused bands
 @pytest.mark.parametrize("threads", [1, 2])
-@pytest.mark.parametrize("chunk_rows", [5, 64])
+@pytest.mark.parametrize("chunk_rows", [2, 5, 64])
 def test_streamed_exr_equals_in_memory_exr(tmp_path, threads, name, samples, chunk_rows, monkeypatch):
     import OpenImageIO as oiio
 
-    # Small bands (3 rows) so that the stream really is many bands; chunks of 5
-    # rows are written as 6, 6, ... rows (whole bands), the last one short.
+    # Small bands (3 rows) so that the stream really is many bands. Chunks of 2
+    # rows: each band goes to OpenEXR by itself; of 5: 3 rows at a time (the next
+    # band does not fit); of 64: the whole image at the end.
     monkeypatch.setattr(render_module, "BAND_PIXELS", 300)
     monkeypatch.setattr(sys.modules["raycaster.film"], "CHUNK_ROWS", chunk_rows)
     scene = load(name)
