@@ -667,7 +667,7 @@ def render(
         A frame of this size to render into (every pixel of every pass is
         overwritten, the metadata replaced), e.g. a previous render's. Repeated
         renders (an animation, a parameter sweep) then reuse its memory instead
-        of page-faulting 60 bytes per pixel afresh: about 15 ms per Mpix here
+        of page-faulting 68 bytes per pixel afresh: about 15 ms per Mpix here
         (``docs/performance.md``). Its passes must be C-contiguous float32.
 
     Returns

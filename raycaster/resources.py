@@ -29,10 +29,11 @@ from pathlib import Path
 from .errors import SceneError
 
 #: float32 bytes per pixel of a :class:`raycaster.film.Frame` (colour 3, alpha,
-#: depth, normal 3, ambient 3, diffuse 3, specular 3).
-FRAME_BYTES_PER_PIXEL = 15 * 4
-#: The EXR writer's copy of the frame as one (H, W, 15) array.
-OUTPUT_BYTES_PER_PIXEL = 15 * 4
+#: depth, normal 3, ambient 3, diffuse 3, specular 3: 17 channels).
+FRAME_BYTES_PER_PIXEL = 17 * 4
+#: The EXR writer's copy of the frame as one (H, W, 17) array; when streaming,
+#: the same per pixel of its chunk of rows (:data:`raycaster.film.CHUNK_ROWS`).
+OUTPUT_BYTES_PER_PIXEL = 17 * 4
 #: Working set per ray in flight: the ray, Embree's hit record and the float64
 #: surface and shading arrays, with room to spare (measured peaks are lower).
 BYTES_PER_RAY = 512
@@ -70,15 +71,20 @@ def estimate_render_bytes(
     Examples
     --------
     >>> estimate_render_bytes(640, 480, 1) // 2**20
-    42
+    47
     >>> estimate_render_bytes(640, 480, 1, streaming=True) // 2**20
-    7
+    9
     """
     rays_per_row = width * samples
     band_rows = min(height, max(1, band_pixels // max(1, rays_per_row)))
     band_rays = band_rows * rays_per_row
     in_flight = min(threads, math.ceil(height / band_rows)) * band_rays
-    frame = 0 if streaming else width * height * (FRAME_BYTES_PER_PIXEL + OUTPUT_BYTES_PER_PIXEL)
+    if streaming:
+        from .film import CHUNK_ROWS
+
+        frame = min(height, CHUNK_ROWS) * width * OUTPUT_BYTES_PER_PIXEL
+    else:
+        frame = width * height * (FRAME_BYTES_PER_PIXEL + OUTPUT_BYTES_PER_PIXEL)
     return frame + in_flight * BYTES_PER_RAY
 
 
