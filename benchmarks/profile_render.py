@@ -114,7 +114,9 @@ def pyinstrument_profile(scene, prep) -> None:
     for _ in range(3):
         raycaster.render(scene, prepared=prep, threads=1)
     profiler.stop()
-    print("\n## pyinstrument, three renders, 1 thread (compiled numba code shows as the Python call that runs it)\n")
+    print(
+        "\n## pyinstrument, three renders, 1 thread (compiled numba code shows at top level: it has no Python frame)\n"
+    )
     print("```")
     print(profiler.output_text(unicode=False, color=False, show_all=False).strip())
     print("```")

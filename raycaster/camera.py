@@ -134,8 +134,9 @@ class Camera:
         if self.type == "perspective":
             d = x[:, None] * u + y[:, None] * v - self.near_distance * w
             # Scaled by the reciprocal norm, as the compiled ray loop does (one
-            # division per ray, and the two stay bit-identical).
-            d *= 1.0 / np.linalg.norm(d, axis=1, keepdims=True)
+            # division per ray). The sum of squares is written out, in the loop's
+            # order, so that the two stay bit-identical whatever numpy's norm does.
+            d *= (1.0 / np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2]))[:, None]
             o = np.broadcast_to(base, d.shape).copy()
         else:
             o = base + x[:, None] * u + y[:, None] * v

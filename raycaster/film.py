@@ -84,11 +84,28 @@ class Frame:
             specular=np.zeros((height, width, 3), np.float32),
         )
 
-    def exr_channels(self, out: np.ndarray | None = None) -> tuple[list[str], np.ndarray]:
-        """Channel names and the (H, W, 17) float32 array of every pass, in EXR order.
+    def rows(self, row0: int, row1: int) -> Frame:
+        """Rows ``row0 .. row1 - 1`` of every pass, as views (the metadata is shared)."""
+        return Frame(
+            color=self.color[row0:row1], alpha=self.alpha[row0:row1], depth=self.depth[row0:row1],
+            normal=self.normal[row0:row1], ambient=self.ambient[row0:row1], diffuse=self.diffuse[row0:row1],
+            specular=self.specular[row0:row1], metadata=self.metadata,
+        )  # fmt: skip
 
-        ``out``, a C-contiguous (H, W, 17) float32 array, receives the channels
-        instead of a new array (and is returned).
+    def exr_channels(self, out: np.ndarray | None = None) -> tuple[list[str], np.ndarray]:
+        """Channel names and every pass as one array, in EXR order.
+
+        Parameters
+        ----------
+        out : (H, W, 17) float32 array, optional
+            C-contiguous; receives the channels instead of a new array.
+
+        Returns
+        -------
+        names : list of str
+            ``R, G, B, A, Z, N.X, N.Y, N.Z`` and ``ambient.R`` .. ``specular.B``.
+        data : (H, W, 17) float32
+            ``out`` when given.
         """
         names = ["R", "G", "B", "A", "Z", "N.X", "N.Y", "N.Z"]
         names += [f"{layer}.{c}" for layer in ("ambient", "diffuse", "specular") for c in "RGB"]
@@ -309,20 +326,37 @@ def _ends_with_iend(path: Path) -> bool:
         return f.read() == b"\x00\x00\x00\x00IEND\xaeB`\x82"
 
 
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
 #: Scanlines handed to OpenEXR per write in :class:`StreamingEXR`: one 16-row zip
-#: block per core (at least two), which OpenEXR compresses on its own threads in
-#: parallel. One block per write (a 1024-wide band) wrote at half the speed on
-#: two cores; 32 rows there were as fast as 64 or 128.
-CHUNK_ROWS = 16 * max(2, min(os.cpu_count() or 1, 16))
+#: block per core this process may use (2 to 8), which OpenEXR compresses on its
+#: own threads in parallel. One block per write (a 1024-wide band) wrote at half
+#: the speed on two cores; 32 rows there were as fast as 64 or 128.
+CHUNK_ROWS = 16 * max(2, min(_cores(), 8))
+#: A chunk is also kept under this many bytes (but at least 16 rows), so that
+#: very wide images do not hold a large chunk.
+MAX_CHUNK_BYTES = 32 * 2**20
+
+
+def chunk_rows(width: int) -> int:
+    """Rows per write of a :class:`StreamingEXR` ``width`` pixels wide (17 float32 channels a pixel)."""
+    by_bytes = (MAX_CHUNK_BYTES // (max(1, width) * 17 * 4)) // 16 * 16
+    return min(CHUNK_ROWS, max(16, by_bytes))
 
 
 class StreamingEXR:
     """An EXR of every pass, written band by band, top to bottom, as bands finish.
 
-    Bands are gathered into chunks of at least :data:`CHUNK_ROWS` rows, and
-    OpenImageIO's ``write_scanlines`` hands each chunk to OpenEXR, which
-    compresses and writes it in blocks of 16 scanlines: no full-resolution pass
-    is ever held. Use as a context manager; the file is complete once it exits.
+    Bands are copied into one chunk of :func:`chunk_rows` rows, split across
+    chunks where they straddle one, and OpenImageIO's ``write_scanlines`` hands
+    each full chunk (and the short last one) to OpenEXR, which compresses and
+    writes it in blocks of 16 scanlines: no full-resolution pass is ever held.
+    Use as a context manager; the file is complete once it exits.
 
     Parameters
     ----------
@@ -341,7 +375,7 @@ class StreamingEXR:
         self.out = None
         self.next_row = 0  # the first row not yet given to write_rows
         self._written = 0  # rows handed to OpenEXR; rows _written .. next_row wait in _chunk
-        self._chunk: np.ndarray | None = None  # (CHUNK_ROWS, width, 17) float32, allocated once
+        self._chunk: np.ndarray | None = None  # (chunk_rows(width), width, 17) float32, allocated once
 
     def __enter__(self) -> StreamingEXR:
         import OpenImageIO as oiio
@@ -360,31 +394,27 @@ class StreamingEXR:
         if row0 != self.next_row:
             raise ValueError(f"bands must be written in order: expected row {self.next_row}, got {row0}")
         if self._chunk is None:
-            self._chunk = np.empty((CHUNK_ROWS, self.width, 17), np.float32)
-        rows = band.height
-        if self.next_row - self._written + rows > self._chunk.shape[0]:
-            self._flush()  # no room: write what waits first
-        if rows >= self._chunk.shape[0]:
-            # A band of a chunk or more (a narrow image) goes to OpenEXR directly.
-            self._write(row0, row0 + rows, band.exr_channels()[1])
-            self.next_row = self._written = row0 + rows
-            return
-        start = self.next_row - self._written
-        band.exr_channels(out=self._chunk[start : start + rows])
-        self.next_row = row0 + rows
-        if self.next_row - self._written == self._chunk.shape[0]:
-            self._flush()
+            self._chunk = np.empty((chunk_rows(self.width), self.width, 17), np.float32)
+        size = self._chunk.shape[0]
+        done = 0
+        while done < band.height:
+            # Copy what fits into the chunk; a full chunk goes to OpenEXR at once.
+            start = self.next_row - self._written
+            take = min(size - start, band.height - done)
+            band.rows(done, done + take).exr_channels(out=self._chunk[start : start + take])
+            done += take
+            self.next_row += take
+            if self.next_row - self._written == size:
+                self._flush()
 
     def _flush(self) -> None:
         if self.next_row > self._written:
-            self._write(self._written, self.next_row, self._chunk[: self.next_row - self._written])
+            data = self._chunk[: self.next_row - self._written]
+            if not self.out.write_scanlines(self._written, self.next_row, 0, data):
+                raise OutputError(f"{self.final}: writing failed: {self.out.geterror() or 'disk full?'}")
             self._written = self.next_row
 
-    def _write(self, row0: int, row1: int, data: np.ndarray) -> None:
-        if not self.out.write_scanlines(row0, row1, 0, np.ascontiguousarray(data)):
-            raise OutputError(f"{self.final}: writing failed: {self.out.geterror() or 'disk full?'}")
-
-    def __exit__(self, exc_type, exc, tb) -> bool:
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: object) -> bool:
         try:
             if exc_type is None:
                 self._flush()

@@ -12,7 +12,9 @@ from :func:`render_band` whenever the render would. Each function names the
 numpy code it transcribes; keep them in step (``tests/test_performance_paths.py``
 compares them lane for lane).
 
-No ``fastmath``: the loops must round as the numpy code does.
+No ``fastmath``: the loops must round as the numpy code does. The one exception
+is :func:`_power`, which raises to an integral shininess by repeated squaring
+instead of libm's ``pow`` (relative error about 1e-13 at most).
 """
 
 from __future__ import annotations
@@ -179,9 +181,10 @@ def _power(x, a, power):
     """``x ** a`` for ``0 < x <= 1``: by repeated squaring when ``power >= 0`` (``a`` is that integer).
 
     ``power`` is :func:`raycaster.render.specular_powers`'s code. libm's ``pow``
-    was a fifth of the fused loop; squaring is exact to well under 1e-13
-    relative for exponents up to 1024 (each squaring at most doubles the
-    relative error of the last), far below the float32 the passes are kept in.
+    was a fifth of the fused loop. Squaring's relative error is at most about
+    ``n`` units in the last place for exponent ``n`` (each squaring at most
+    doubles the error so far, and adds half an ulp): about 1e-13 at n = 1024,
+    far below the float32 the passes are kept in.
     """
     if power < 0:
         return x**a

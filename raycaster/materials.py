@@ -40,3 +40,7 @@ class Material:
         self.diffuse = _rgb(self.diffuse)
         self.specular = _rgb(self.specular)
         self.shininess = float(self.shininess)
+        # max(0, r.v) ** 0 would be 0 ** 0 wherever there is no highlight: the
+        # lecture's exponent is positive, and the scene formats all ask for that.
+        if not (np.isfinite(self.shininess) and self.shininess > 0):
+            raise ValueError(f"material {self.name!r}: shininess must be a finite number > 0, got {self.shininess}")

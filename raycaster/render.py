@@ -591,11 +591,20 @@ MAX_SQUARED_POWER = 1024
 
 
 def specular_powers(prep: PreparedScene) -> np.ndarray:
-    """(K,) int64: how the compiled loops take each material's ``phong ** alpha``.
+    """How the compiled loops take each material's ``phong ** alpha``.
 
-    -2 where ``rho_s`` is zero (no specular term, no power at all); the integer
-    ``alpha`` where it is integral and at most :data:`MAX_SQUARED_POWER` (by
-    repeated squaring, see ``kernels_numba._power``); -1 otherwise (libm's pow).
+    Parameters
+    ----------
+    prep : PreparedScene
+        Its ``alpha`` (K,) and ``rho_s`` (K, 3) material tables.
+
+    Returns
+    -------
+    (K,) int64
+        -2 where ``rho_s`` is zero (no specular term, no power at all); the
+        integer ``alpha`` where it is integral and at most
+        :data:`MAX_SQUARED_POWER` (by repeated squaring, see
+        ``kernels_numba._power``); -1 otherwise (libm's pow).
     """
     alpha = prep.alpha
     integral = (alpha == np.floor(alpha)) & (alpha >= 0) & (alpha <= MAX_SQUARED_POWER)
@@ -667,8 +676,8 @@ def render(
         A frame of this size to render into (every pixel of every pass is
         overwritten, the metadata replaced), e.g. a previous render's. Repeated
         renders (an animation, a parameter sweep) then reuse its memory instead
-        of page-faulting 68 bytes per pixel afresh: about 15 ms per Mpix here
-        (``docs/performance.md``). Its passes must be C-contiguous float32.
+        of page-faulting 68 bytes per pixel afresh: about 11 ms per Mpix on the
+        benchmark machine (``docs/performance.md``). Its passes must be C-contiguous float32.
 
     Returns
     -------

@@ -10,11 +10,12 @@ The estimate counts what grows with the request, not the fixed cost of the
 libraries or the scene's geometry (tessellation is capped per primitive; a mesh
 file's size is the user's to see):
 
-* the frame: :data:`FRAME_BYTES_PER_PIXEL` for the 15 float32 channels of
+* the frame: :data:`FRAME_BYTES_PER_PIXEL` for the 17 float32 channels of
   :class:`raycaster.film.Frame`, and as much again for the contiguous copy the
-  EXR writer hands to OpenImageIO. A streaming writer, which sends finished
-  bands to the file and keeps no whole frame, passes ``streaming=True`` and
-  this term drops out;
+  EXR writer hands to OpenImageIO. A render that allocates no whole frame (a
+  streamed EXR, or a render into a frame the caller already holds) passes
+  ``streaming=True``, and this term becomes the streaming writer's chunk of
+  rows (:func:`raycaster.film.chunk_rows`), a small overestimate for the latter;
 * the bands in flight: each worker thread holds one band of rays and its
   float64 working arrays, :data:`BYTES_PER_RAY` per ray.
 """
@@ -27,12 +28,13 @@ import re
 from pathlib import Path
 
 from .errors import SceneError
+from .film import chunk_rows
 
 #: float32 bytes per pixel of a :class:`raycaster.film.Frame` (colour 3, alpha,
 #: depth, normal 3, ambient 3, diffuse 3, specular 3: 17 channels).
 FRAME_BYTES_PER_PIXEL = 17 * 4
 #: The EXR writer's copy of the frame as one (H, W, 17) array; when streaming,
-#: the same per pixel of its chunk of rows (:data:`raycaster.film.CHUNK_ROWS`).
+#: the same per pixel of its chunk of rows (:func:`raycaster.film.chunk_rows`).
 OUTPUT_BYTES_PER_PIXEL = 17 * 4
 #: Working set per ray in flight: the ray, Embree's hit record and the float64
 #: surface and shading arrays, with room to spare (measured peaks are lower).
@@ -62,8 +64,9 @@ def estimate_render_bytes(
     threads : int
         Worker threads, each holding one band of rays.
     streaming : bool
-        True when finished bands go straight to the file, so no whole frame is
-        ever held.
+        True when no whole frame is allocated: finished bands go to the file
+        through the streaming writer's chunk (counted), or into a frame the
+        caller already holds.
     band_pixels : int
         Rays a band aims at (:data:`raycaster.render.BAND_PIXELS`); a band is at
         least one whole row of ``width * samples`` rays.
@@ -72,17 +75,15 @@ def estimate_render_bytes(
     --------
     >>> estimate_render_bytes(640, 480, 1) // 2**20
     47
-    >>> estimate_render_bytes(640, 480, 1, streaming=True) // 2**20
-    9
+    >>> estimate_render_bytes(640, 16, 1, streaming=True) // 2**10  # 16 rows: at most one chunk
+    5800
     """
     rays_per_row = width * samples
     band_rows = min(height, max(1, band_pixels // max(1, rays_per_row)))
     band_rays = band_rows * rays_per_row
     in_flight = min(threads, math.ceil(height / band_rows)) * band_rays
     if streaming:
-        from .film import CHUNK_ROWS
-
-        frame = min(height, CHUNK_ROWS) * width * OUTPUT_BYTES_PER_PIXEL
+        frame = min(height, chunk_rows(width)) * width * OUTPUT_BYTES_PER_PIXEL
     else:
         frame = width * height * (FRAME_BYTES_PER_PIXEL + OUTPUT_BYTES_PER_PIXEL)
     return frame + in_flight * BYTES_PER_RAY
@@ -123,7 +124,7 @@ def check_render_memory(
     """Raise :class:`SceneError` if a render of this size would not fit in memory.
 
     The message gives the estimate and the limit, e.g. ``image: 100000 x 100000
-    pixels at 1 sample per pixel need about 1.1 TiB of memory, more than the
+    pixels at 1 sample per pixel need about 1.2 TiB of memory, more than the
     21.8 GiB of available memory; lower the width, height or samples``.
     """
     need = estimate_render_bytes(width, height, samples, threads=threads, streaming=streaming, band_pixels=band_pixels)

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # each runs a whole benchmark script, about 15 s
+
 ROOT = Path(__file__).resolve().parent.parent
 #: A number as the scripts print them: 0.123, 15.78, 81,920, 2.98e-07, 6.924%, 1.81x.
 NUMBER = re.compile(r"^[-+]?\d[\d,]*(?:\.\d+)?(?:e[-+]?\d+)?(?:%|x faster|x)?(?: \(Mpix/s\))?$")
@@ -79,12 +81,15 @@ def test_throughput_quick_numbers_are_finite_and_positive(throughput_output):
     for row in rows:
         by_name.setdefault(row[0], []).append(row)
     # The rows the issue asks for, each with its seconds and Mrays/s, on 1 and 2 threads.
-    for what in ("bare embreex `run(output=1)`", "raycaster render, all passes"):
+    for what in ("bare embreex `run(output=1)`", "raycaster render, all passes",
+                 "raycaster render, all passes, into a reused frame (`out=`)"):  # fmt: skip
         got = by_name[what]
         assert [r[1] for r in got] == ["1", "2"]
         for r in got:
             assert value(r[2]) > 0 and value(r[3]) > 0
     for ratio in ("render / bare embreex, 1 thread", "render / bare embreex, 2 threads",
+                  "render into a reused frame / bare embreex, 1 thread",
+                  "render into a reused frame / bare embreex, 2 threads",
                   "render speed-up, 2 threads over 1"):  # fmt: skip
         assert value(by_name[ratio][0][1]) > 0
     # A peer is either measured or said to be skipped.

@@ -97,6 +97,7 @@ def test_surface_and_shade_kernels_match_numpy_lane_for_lane(monkeypatch):
         np.testing.assert_allclose(a, b, atol=1e-12)
 
 
+@needs_numba  # without numba, _band_rays is generate_rays itself
 @pytest.mark.parametrize("samples", [1, 3])
 @pytest.mark.parametrize("name", ["lecture", "orthographic"])
 def test_float32_rays_are_the_float64_camera_rays_rounded(name, samples):
@@ -225,10 +226,13 @@ def test_integral_shininess_by_squaring_matches_pow():
     rng = np.random.default_rng(5)
     xs = np.concatenate([rng.random(200), 1.0 - rng.random(50) * 1e-6, [1.0, 0.5, 1e-3]])
     for n in [0, 1, 2, 3, 5, 30, 64, 100, 333, 1000, 1024]:
+        # Squaring's error bound: about n ulps (each squaring at most doubles the
+        # error so far and adds half an ulp); pow is within an ulp. Allow twice that.
+        bound = 2.0 * max(n, 1) * np.finfo(float).eps
         for x in xs:
             want = float(x) ** n
             got = power(float(x), float(n), n)
-            assert abs(got - want) <= 1e-13 * want + 1e-300, (x, n, got, want)
+            assert abs(got - want) <= bound * want + 1e-300, (x, n, got, want)
     # -1: not integral (or too large), so pow itself.
     assert power(0.7, 2.5, -1) == 0.7**2.5
 
@@ -241,8 +245,32 @@ def test_specular_power_codes():
     np.testing.assert_array_equal(render_module.specular_powers(prep), [0, 30, -1, 1024, -1, -2])
 
 
-def test_render_into_a_given_frame_reuses_it_and_matches_a_fresh_render():
-    scene = load("mesh")
+@needs_numba
+@pytest.mark.parametrize("alpha", [2.5, 2000.0, 7.0])
+@pytest.mark.parametrize("name", ["mesh", "lecture"])
+def test_every_kind_of_shininess_matches_numpy(name, alpha, monkeypatch):
+    """libm's pow (2.5: not integral; 2000: beyond squaring) and squaring (7), on the
+    fused (mesh) and unfused (lecture) paths, against numpy's ``**``."""
+    scene = load(name)
+    prep = raycaster.prepare(scene, 64, 40)
+    prep.alpha = np.full_like(prep.alpha, alpha)
+    code = {2.5: -1, 2000.0: -1, 7.0: 7}[alpha]
+    assert set(render_module.specular_powers(prep)) <= {code, -2}
+    fast = raycaster.render(scene, 64, 40, 2, 2, prepared=prep)
+    assert fast.specular.max() > 0
+    monkeypatch.setenv("RAYCASTER_NUMBA", "0")
+    plain = raycaster.render(scene, 64, 40, 2, 2, prepared=prep)
+    assert_frames_close(fast, plain)
+
+
+@pytest.mark.parametrize("numba", [True, False])
+@pytest.mark.parametrize("name", ["mesh", "lecture"])
+def test_render_into_a_given_frame_reuses_it_and_matches_a_fresh_render(name, numba, monkeypatch):
+    if numba and kernels.get() is None:
+        pytest.skip("numba is not installed (or RAYCASTER_NUMBA=0)")
+    if not numba:
+        monkeypatch.setenv("RAYCASTER_NUMBA", "0")
+    scene = load(name)
     prep = raycaster.prepare(scene, 48, 32)
     fresh = raycaster.render(scene, 48, 32, 2, 2, prepared=prep)
     # A frame of garbage: every pixel of every pass must be overwritten.
@@ -264,9 +292,65 @@ def test_render_into_a_given_frame_reuses_it_and_matches_a_fresh_render():
         (lambda f: setattr(f, "normal", np.zeros((48, 32, 3), np.float32).transpose(1, 0, 2)), "C-contiguous"),
     ],
 )
-def test_render_into_a_wrong_frame_is_refused_before_any_work(spoil, message):
+def test_render_into_a_wrong_frame_is_refused_before_any_work(spoil, message, monkeypatch):
     scene = load("mesh")
     out = render_module._empty_frame(32, 48)
     spoil(out)
+    monkeypatch.setattr(render_module, "prepare", lambda *a, **k: pytest.fail("prepare() ran"))
     with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
         raycaster.render(scene, 48, 32, 1, 1, out=out)
+
+
+class _RecordingEXR:
+    """Stands in for OpenImageIO's ImageOutput: records each write_scanlines range."""
+
+    def __init__(self, fail_at: int | None = None) -> None:
+        self.writes: list[tuple[int, int]] = []
+        self.fail_at = fail_at
+        self.closed = False
+
+    def write_scanlines(self, row0, row1, z, data) -> bool:
+        assert data.shape == (row1 - row0, 640, 17) and data.dtype == np.float32
+        self.writes.append((row0, row1))
+        return self.fail_at is None or row0 < self.fail_at
+
+    def geterror(self) -> str:
+        return "No space left on device"
+
+    def close(self) -> bool:
+        self.closed = True
+        return True
+
+
+def _stream_bands(stream, height: int, band_rows: int) -> None:
+    for row0 in range(0, height, band_rows):
+        rows = min(band_rows, height - row0)
+        band = render_module._empty_frame(rows, 640)
+        for name in PASSES:
+            getattr(band, name)[...] = row0
+        stream.write_rows(row0, band)
+
+
+@pytest.mark.parametrize("band_rows", [25, 7, 100])
+def test_streaming_writes_whole_chunks_whatever_the_band_height(band_rows, monkeypatch, tmp_path):
+    """640 wide at 1 spp makes 25-row bands: they are split across chunks, so that
+    OpenEXR gets whole chunks (and whole 16-row zip blocks) but for the last write."""
+    film = sys.modules["raycaster.film"]
+    monkeypatch.setattr(film, "CHUNK_ROWS", 32)
+    stream = film.StreamingEXR(tmp_path / "x.exr", 640, 240, {})
+    stream.out = fake = _RecordingEXR()
+    _stream_bands(stream, 240, band_rows)
+    stream.__exit__(None, None, None)
+    assert fake.writes == [(r, min(r + 32, 240)) for r in range(0, 240, 32)]
+    assert fake.closed
+
+
+def test_streaming_reports_a_failed_last_write(monkeypatch, tmp_path):
+    film = sys.modules["raycaster.film"]
+    monkeypatch.setattr(film, "CHUNK_ROWS", 32)
+    stream = film.StreamingEXR(tmp_path / "x.exr", 640, 240, {}, final=tmp_path / "final.exr")
+    stream.out = fake = _RecordingEXR(fail_at=224)  # the short last chunk, written on exit
+    _stream_bands(stream, 240, 25)
+    with pytest.raises(film.OutputError, match=r"final\.exr: writing failed: No space left on device"):
+        stream.__exit__(None, None, None)
+    assert fake.closed

@@ -124,3 +124,10 @@ def test_two_lights_sum_per_channel():
     scene.lights.append(blue)
     hit = raycaster.shade_ray(scene, (0, 0, 5), (0, 0, -1))
     np.testing.assert_allclose(hit.diffuse, [0.5, 0.0, 0.5], atol=1e-6)
+
+
+@pytest.mark.parametrize("alpha", [0.0, -1.0, float("nan"), float("inf")])
+def test_a_material_needs_a_positive_finite_shininess(alpha):
+    # max(0, r.v) ** 0 is 0 ** 0 wherever there is no highlight, ill-defined.
+    with pytest.raises(ValueError, match="shininess must be a finite number > 0"):
+        Material(shininess=alpha)
