@@ -269,17 +269,18 @@ def peak_memory(quick: bool) -> list[tuple]:
     scene = str(ROOT / "scenes" / "lecture.toml")
     rows = []
     sides = (512, 1024) if quick else (1024, 2048, 4096, 8192)
+    runs = [("streamed EXR", True, ".exr", side) for side in sides]
+    runs += [("streamed PNG", True, ".png", side) for side in (sides[0], sides[-1])]
+    # The in-memory frame alone would be 8.5 GiB at 8192^2 (the writer's copy included).
+    runs += [("in memory, EXR", False, ".exr", side) for side in sides if side <= (1024 if quick else 4096)]
     with tempfile.TemporaryDirectory() as tmp:
-        for stream in (True, False):
-            for side in sides:
-                if not stream and side > (1024 if quick else 4096):
-                    continue  # the in-memory frame alone would be 8 GB at 8192^2 (write copy included)
-                out = str(Path(tmp) / f"m{side}.exr")
-                code = _CHILD.format(root=str(ROOT), scene=scene, out=out, w=side, h=side, stream=stream)
-                done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-                rss, seconds = done.stdout.split()
-                rows.append(("streamed" if stream else "in memory", side, int(rss), float(seconds)))
-                os.unlink(out)
+        for kind, stream, suffix, side in runs:
+            out = str(Path(tmp) / f"m{side}{suffix}")
+            code = _CHILD.format(root=str(ROOT), scene=scene, out=out, w=side, h=side, stream=stream)
+            done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+            rss, seconds = done.stdout.split()
+            rows.append((kind, side, int(rss), float(seconds)))
+            os.unlink(out)
     return rows
 
 

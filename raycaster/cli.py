@@ -132,8 +132,8 @@ class _Progress:
 
 
 def _render(args: argparse.Namespace) -> int:
-    from .film import output_format, write_image
-    from .render import default_threads, render, render_to_file
+    from .film import output_format
+    from .render import default_threads, render_to_file
 
     scene_path = Path(args.scene)
     out = Path(args.output) if args.output is not None else Path.cwd() / f"{scene_path.stem}.exr"
@@ -157,16 +157,15 @@ def _render(args: argparse.Namespace) -> int:
     progress = _Progress(height, args.quiet)
     start = time.perf_counter()
     try:
-        if output_format(out) == "exr":
-            # Bands stream into the file as they finish: no whole frame in memory.
-            render_to_file(scene, out, width, height, samples, threads, progress=progress)
-        else:
-            frame = render(scene, width, height, samples, threads, progress=progress)
+        # Bands stream into the file as they finish: no whole frame in memory
+        # (but for a PNG of the depth pass, which is scaled over the whole image).
+        render_to_file(
+            scene, out, width, height, samples, threads, progress=progress,
+            exposure=args.exposure or 0.0, pass_name=args.pass_name,
+        )  # fmt: skip
     finally:
         progress.close()
     seconds = time.perf_counter() - start
-    if output_format(out) != "exr":
-        write_image(frame, out, exposure=args.exposure or 0.0, pass_name=args.pass_name)
     if not args.quiet:
         rays = width * height * samples
         print(

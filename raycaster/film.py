@@ -425,6 +425,70 @@ class StreamingEXR:
         return False
 
 
+class StreamingPNG:
+    """An 8-bit sRGB PNG of one pass, written band by band, top to bottom, as bands finish.
+
+    Each band is display-encoded as :func:`write_image` does (:func:`pass_image`)
+    and handed to OpenImageIO's ``write_scanlines``, so the file is the one
+    :func:`write_image` would write, and no whole frame is held. Not for the
+    ``depth`` pass, which is scaled by the depth range of the whole image. Use as
+    a context manager; the file is complete once it exits.
+
+    Parameters
+    ----------
+    path : Path
+        Where to write (the temporary file of an :class:`AtomicOutput`).
+    width, height : int
+    pass_name : str
+        One of :data:`PASSES` but ``depth``.
+    exposure : float
+        EV applied to the colour passes, as in :func:`pass_image`.
+    final : Path, optional
+        The name used in error messages.
+    """
+
+    def __init__(
+        self, path: Path, width: int, height: int, pass_name: str, exposure: float = 0.0, *, final: Path | None = None
+    ) -> None:
+        if pass_name not in PASSES or pass_name == "depth":
+            raise ValueError(f"StreamingPNG: pass {pass_name!r} cannot be streamed (depth needs the whole image)")
+        self.path, self.width, self.height = Path(path), width, height
+        self.pass_name, self.exposure = pass_name, exposure
+        self.final = final or self.path
+        self.out = None
+        self.next_row = 0
+
+    def __enter__(self) -> StreamingPNG:
+        import OpenImageIO as oiio
+
+        spec = _spec(self.width, self.height, ["R", "G", "B"], oiio.UINT8, {})
+        spec.attribute("oiio:ColorSpace", "srgb_rec709_scene")
+        self.out = oiio.ImageOutput.create(str(self.path))
+        if self.out is None or not self.out.open(str(self.path), spec):
+            err = self.out.geterror() if self.out is not None else oiio.geterror()
+            raise OutputError(f"{self.final}: OpenImageIO cannot write this file: {err}")
+        return self
+
+    def write_rows(self, row0: int, band: Frame) -> None:
+        """Write ``band`` (a :class:`Frame` of whole rows) as rows ``row0 ..``; bands must come in order."""
+        if row0 != self.next_row:
+            raise ValueError(f"bands must be written in order: expected row {self.next_row}, got {row0}")
+        image = np.ascontiguousarray(pass_image(band, self.pass_name, self.exposure))
+        if not self.out.write_scanlines(row0, row0 + band.height, 0, image):
+            raise OutputError(f"{self.final}: writing failed: {self.out.geterror() or 'disk full?'}")
+        self.next_row = row0 + band.height
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: object) -> bool:
+        ok = self.out.close()
+        if exc_type is None:
+            if not ok or self.next_row != self.height:
+                raise OutputError(f"{self.final}: writing failed: {self.out.geterror() or 'incomplete image'}")
+            if not _ends_with_iend(self.path):
+                # As in _write_buffer: OIIO's PNG writer reports no error when the disk fills.
+                raise OutputError(f"{self.final}: writing failed: the file written is incomplete")
+        return False
+
+
 def write_image(
     frame: Frame,
     path: str | os.PathLike,

@@ -852,14 +852,15 @@ def render_to_file(
 ):
     """Render straight into an image file, as :func:`render` then :func:`raycaster.write_image` would.
 
-    An EXR is streamed: bands go to the file, in order, as they finish, and at
-    most two bands per thread are in flight or waiting, so memory does not grow with the
-    image (``docs/performance.md`` gives the bound). The file appears atomically
-    and not at all on an error or Ctrl-C. Its header lacks only
-    ``raycaster:render_seconds``, unknown when the header is written. A PNG
-    needs the whole pass (the depth pass is scaled by its range), so it is
-    rendered in memory and written as :func:`raycaster.write_image` does. An
-    unknown ending or pass, or a missing directory, is refused before any work.
+    The file is streamed: bands go to it, in order, as they finish, and at most
+    two bands per thread are in flight or waiting, so memory does not grow with
+    the image (``docs/performance.md`` gives the bound). An EXR holds every pass;
+    its header lacks only ``raycaster:render_seconds``, unknown when the header is
+    written. A PNG holds one pass; only the ``depth`` pass, scaled by the depth
+    range of the whole image, is rendered in memory first and written as
+    :func:`raycaster.write_image` does. The file appears atomically and not at
+    all on an error or Ctrl-C. An unknown ending or pass, or a missing
+    directory, is refused before any work.
 
     Returns
     -------
@@ -871,9 +872,10 @@ def render_to_file(
     >>> from raycaster.render import render_to_file  # doctest: +SKIP
     >>> render_to_file(raycaster.load_scene("scenes/lecture.toml"), "big.exr", 8192, 3072)  # doctest: +SKIP
     """
-    from .film import AtomicOutput, StreamingEXR, check_output, write_image
+    from .film import AtomicOutput, StreamingEXR, StreamingPNG, check_output, write_image
 
-    if check_output(path, pass_name) != "exr":  # before any work
+    fmt = check_output(path, pass_name)  # before any work
+    if fmt == "png" and pass_name == "depth":
         frame = render(scene, width, height, samples, threads, prepared=prepared, progress=progress, cancel=cancel)
         return write_image(frame, path, exposure=exposure, pass_name=pass_name)
     width, height, samples, threads = render_settings(scene, prepared, width, height, samples, threads)
@@ -895,7 +897,14 @@ def render_to_file(
         return band
 
     final = Path(path)
-    with AtomicOutput(final) as tmp, StreamingEXR(tmp, width, height, metadata, final=final) as out:
+    with (
+        AtomicOutput(final) as tmp,
+        (
+            StreamingEXR(tmp, width, height, metadata, final=final)
+            if fmt == "exr"
+            else StreamingPNG(tmp, width, height, pass_name, exposure, final=final)
+        ) as out,
+    ):
 
         def finished(i: int, band: Frame) -> None:
             out.write_rows(bands[i][0], band)

@@ -96,6 +96,8 @@ def test_throughput_quick_numbers_are_finite_and_positive(throughput_output):
     for peer in ("Open3D `cast_rays`", "Mitsuba 3 `scalar_rgb` `direct`, 1 spp"):
         cells = " ".join(" ".join(r) for r in by_name[peer])
         assert "skipped" in cells or all(value(r[2]) > 0 for r in by_name[peer])
+    kinds = {r[0] for r in rows if len(r) == 4 and r[1].count("x") == 1}
+    assert {"streamed EXR", "streamed PNG", "in memory, EXR"} <= kinds
     fits = re.findall(r"Fit, (fresh|reused) frame: seconds = (\S+) ms \+ (\S+) s x Mpix", throughput_output)
     assert len(fits) == 2 and all(math.isfinite(float(b)) for _, _, b in fits)
 

@@ -277,18 +277,26 @@ def test_full_disk(full_disk, name):
     assert list(full_disk.iterdir()) == []  # neither the output nor the temporary file
 
 
-def test_a_failed_write_keeps_the_old_output(tmp_path, monkeypatch, capsys):
-    out = tmp_path / "out.png"
+@pytest.mark.parametrize(
+    ("name", "extra", "where"),
+    [
+        ("out.png", [], "raycaster.film.StreamingPNG.write_rows"),  # streamed band by band
+        ("out.exr", [], "raycaster.film.StreamingEXR._flush"),  # streamed in chunks
+        ("out.png", ["--pass", "depth"], "raycaster.film._write_buffer"),  # the whole frame at once
+    ],
+)
+def test_a_failed_write_keeps_the_old_output(tmp_path, monkeypatch, capsys, name, extra, where):
+    out = tmp_path / name
     out.write_bytes(b"the previous render")
 
     def broken(*args, **kwargs):
         raise OSError(errno.EIO, "Input/output error")
 
-    monkeypatch.setattr("raycaster.film._write_buffer", broken)
-    assert cli.main(["render", str(LECTURE), "-o", str(out), *SMALL]) == 2
+    monkeypatch.setattr(where, broken)
+    assert cli.main(["render", str(LECTURE), "-o", str(out), *SMALL, *extra]) == 2
     assert capsys.readouterr().err == f"error: {out}: cannot write: Input/output error\n"
     assert out.read_bytes() == b"the previous render"
-    assert [p.name for p in tmp_path.iterdir()] == ["out.png"]
+    assert [p.name for p in tmp_path.iterdir()] == [name]
 
 
 # -- Ctrl-C -----------------------------------------------------------------------------

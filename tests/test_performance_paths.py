@@ -354,3 +354,26 @@ def test_streaming_reports_a_failed_last_write(monkeypatch, tmp_path):
     with pytest.raises(film.OutputError, match=r"final\.exr: writing failed: No space left on device"):
         stream.__exit__(None, None, None)
     assert fake.closed
+
+
+@pytest.mark.parametrize(("pass_name", "exposure"), [("beauty", 0.0), ("beauty", 1.5), ("diffuse", -0.5),
+                                                     ("normal", 0.0), ("depth", 0.0)])  # fmt: skip
+def test_streamed_png_equals_the_png_of_the_whole_frame(tmp_path, pass_name, exposure, monkeypatch):
+    """render_to_file streams a PNG band by band (depth excepted, which needs the whole
+    image's range); the file must hold the very bytes' pixels write_image gives."""
+    import OpenImageIO as oiio
+
+    monkeypatch.setattr(render_module, "BAND_PIXELS", 300)  # 3-row bands: many of them
+    scene = load("lecture")
+    streamed = render_module.render_to_file(
+        scene, tmp_path / "s.png", 100, 37, 2, 2, exposure=exposure, pass_name=pass_name
+    )
+    frame = raycaster.render(scene, 100, 37, 2, 2)
+    raycaster.write_image(frame, tmp_path / "m.png", exposure=exposure, pass_name=pass_name)
+    a, b = oiio.ImageBuf(str(streamed)), oiio.ImageBuf(str(tmp_path / "m.png"))
+    assert (a.spec().width, a.spec().height, a.spec().nchannels) == (100, 37, 3)
+    assert a.spec().format == b.spec().format == oiio.UINT8
+    pixels = a.get_pixels(oiio.UINT8)
+    np.testing.assert_array_equal(pixels, b.get_pixels(oiio.UINT8))
+    assert pixels.max() > 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.png", "s.png"]
