@@ -4,13 +4,15 @@ The maths lives in two per-lane functions, :func:`surface_lane` (the surface
 record of one hit) and :func:`shade_lane` (the lecture's model at one point);
 :func:`surface` and :func:`shade` are loops around them, used by
 :func:`raycaster.render.trace` and :func:`raycaster.render.shade_surface`.
-:func:`render_band`, the fused loop for scenes without curved primitive parts,
-writes the same two functions out in place, because numba's inlining of them
-made it two to three times slower. So that the single-ray API still answers
-with the render's own code, :func:`raycaster.render.shade_ray` takes its passes
+:func:`render_band`, the fused kernel for scenes without curved primitive parts,
+writes the same two functions out in place, in passes over a band's hit lanes
+(numba's inlining of them made it two to three times slower, and stopped the
+light loops from vectorising). So that the single-ray API still answers with
+the render's own code, :func:`raycaster.render.shade_ray` takes its passes
 from :func:`render_band` whenever the render would. Each function names the
 numpy code it transcribes; keep them in step (``tests/test_performance_paths.py``
-compares them lane for lane).
+compares them lane for lane, and the fused kernel with the unfused ones bit for
+bit).
 
 No ``fastmath``: the loops must round as the numpy code does. The one exception
 is :func:`_power`, which raises to an integral shininess by repeated squaring
@@ -24,7 +26,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .kernels import AMBIENT, DIRECTIONAL, SPOT
+from .kernels import AMBIENT, DIRECTIONAL, POINT, SPOT
 
 jit = njit(nogil=True, cache=True, error_model="numpy")
 inline = njit(nogil=True, cache=True, error_model="numpy", inline="always")
@@ -382,109 +384,183 @@ def render_band(
     eye, w, background,
     color_out, alpha_out, depth_out, normal_out, ambient_out, diffuse_out, specular_out,
 ):  # fmt: skip
-    """:func:`surface`, :func:`shade` and :func:`film` fused: one pass over a band's rays.
+    """:func:`surface`, :func:`shade` and :func:`film` fused: one call per band of rays.
 
     For scenes with no curved primitive parts (whose hits must be refined first).
-    The per-lane maths is :func:`surface_lane` and :func:`shade_lane` written out
-    in place: numba's inlining of the two, with their tuples and light loop, made
-    this loop two to three times slower. ``tests/test_performance_paths.py``
-    checks it against them (and the numpy code) lane for lane.
+    It runs in passes over the band's hit lanes, with a structure of arrays in
+    between: the surface record (:func:`surface_lane`, written out in place:
+    numba's inlining of it made the loop two to three times slower); then, per
+    light, the lecture's model (:func:`shade_lane`) as one branch-free loop that
+    LLVM vectorises, and the specular powers where there is a highlight; then
+    the box filter into the passes. Each lane's arithmetic is the per-lane
+    functions', in their order, so the answers are theirs to the bit.
+    ``tests/test_performance_paths.py`` checks it against them (and the numpy
+    code) lane for lane.
     """
     count = alpha_out.shape[0]
-    n_lights = codes.shape[0]
+    n = geom.shape[0]
     has_corners = corner_normals.shape[0] > 0
+    m = 0
+    for i in range(n):
+        if geom[i] >= 0:
+            m += 1
+    # Per hit lane: point (3), shading normal (3), v (3); material; ray index.
+    pnv = np.empty((9, m))
+    mat = np.empty(m, np.int64)
+    lane = np.empty(m, np.int64)
+    # --- surface_lane ---
+    k = 0
+    for i in range(n):
+        if geom[i] < 0:
+            continue
+        g = offsets[geom[i]] + prim[i]
+        dx, dy, dz = np.float64(directions[i, 0]), np.float64(directions[i, 1]), np.float64(directions[i, 2])
+        vx, vy, vz = -dx, -dy, -dz
+        gx, gy, gz = np.float64(ng[i, 0]), np.float64(ng[i, 1]), np.float64(ng[i, 2])
+        length = math.sqrt(gx * gx + gy * gy + gz * gz)
+        if length > 0.0 and math.isfinite(length):
+            inv = 1.0 / length
+            gx, gy, gz = gx * inv, gy * inv, gz * inv
+        else:
+            gx, gy, gz = vx, vy, vz
+        c = g if has_corners else 0
+        u = np.float64(bu[i])
+        v = np.float64(bv[i])
+        w0 = 1.0 - u - v
+        ix = w0 * np.float64(corner_normals[c, 0, 0]) + u * np.float64(corner_normals[c, 1, 0])
+        ix = ix + v * np.float64(corner_normals[c, 2, 0])
+        iy = w0 * np.float64(corner_normals[c, 0, 1]) + u * np.float64(corner_normals[c, 1, 1])
+        iy = iy + v * np.float64(corner_normals[c, 2, 1])
+        iz = w0 * np.float64(corner_normals[c, 0, 2]) + u * np.float64(corner_normals[c, 1, 2])
+        iz = iz + v * np.float64(corner_normals[c, 2, 2])
+        length = math.sqrt(ix * ix + iy * iy + iz * iz)
+        if has_corners and length > 0.0 and math.isfinite(length) and not flat[g]:
+            inv = 1.0 / length
+            nx, ny, nz = ix * inv, iy * inv, iz * inv
+        else:
+            nx, ny, nz = gx, gy, gz
+        if gx * vx + gy * vy + gz * vz < 0.0:
+            nx, ny, nz = -nx, -ny, -nz
+        t = np.float64(tfar[i])
+        pnv[0, k] = np.float64(origins[i, 0]) + t * dx
+        pnv[1, k] = np.float64(origins[i, 1]) + t * dy
+        pnv[2, k] = np.float64(origins[i, 2]) + t * dz
+        pnv[3, k], pnv[4, k], pnv[5, k] = nx, ny, nz
+        pnv[6, k], pnv[7, k], pnv[8, k] = vx, vy, vz
+        mat[k] = material[g]
+        lane[k] = i
+        k += 1
+    # --- shade_lane, light by light ---
+    dif = np.zeros((3, m))
+    spe = np.zeros((3, m))
+    rho = np.empty((3, m))  # rho_d of each lane, gathered once so that the light loop vectorises
+    for k in range(m):
+        q = mat[k]
+        rho[0, k], rho[1, k], rho[2, k] = rho_d[q, 0], rho_d[q, 1], rho_d[q, 2]
+    scale = np.empty(m)  # f * spot
+    phong = np.empty(m)
+    for j in range(codes.shape[0]):
+        code = codes[j]
+        if code == AMBIENT:
+            continue
+        # One loop per light type, each without branches but for the spot's cone
+        # (its acos is a libm call), so that LLVM vectorises the point and
+        # directional ones; a branch on the type inside one loop, or the shared
+        # lines as inlined functions, stopped it. The light's values are hoisted
+        # into scalars, as the loop cannot know its stores leave the table alone.
+        # The arithmetic is shade_lane's, term for term, in all three.
+        lx, ly, lz = table[j, 0], table[j, 1], table[j, 2]
+        idr, idg, idb = table[j, 6], table[j, 7], table[j, 8]
+        kc, kl, kq = table[j, 12], table[j, 13], table[j, 14]
+        if code == POINT:
+            for k in range(m):
+                tx, ty, tz = lx - pnv[0, k], ly - pnv[1, k], lz - pnv[2, k]
+                distance = math.sqrt(tx * tx + ty * ty + tz * tz)
+                # A light on the point gives s = 0, as shade_lane's branch does.
+                inv = 1.0 / distance if distance > 0.0 else 0.0
+                sx, sy, sz = tx * inv, ty * inv, tz * inv
+                denom = kc + distance * (kl + kq * distance)
+                f = 1.0 / denom if denom > 1.0 else 1.0
+                nx, ny, nz = pnv[3, k], pnv[4, k], pnv[5, k]
+                n_dot_s = sx * nx + sy * ny + sz * nz
+                kd = f * max(n_dot_s, 0.0)
+                dif[0, k] += kd * (idr * rho[0, k])
+                dif[1, k] += kd * (idg * rho[1, k])
+                dif[2, k] += kd * (idb * rho[2, k])
+                r_dot_v = (2.0 * n_dot_s * nx - sx) * pnv[6, k] + (2.0 * n_dot_s * ny - sy) * pnv[7, k]
+                r_dot_v = r_dot_v + (2.0 * n_dot_s * nz - sz) * pnv[8, k]
+                phong[k] = min(max(r_dot_v, 0.0), 1.0) if n_dot_s > 0.0 else 0.0
+                scale[k] = f
+        elif code == SPOT:
+            for k in range(m):
+                tx, ty, tz = lx - pnv[0, k], ly - pnv[1, k], lz - pnv[2, k]
+                distance = math.sqrt(tx * tx + ty * ty + tz * tz)
+                # A light on the point gives s = 0, as shade_lane's branch does.
+                inv = 1.0 / distance if distance > 0.0 else 0.0
+                sx, sy, sz = tx * inv, ty * inv, tz * inv
+                denom = kc + distance * (kl + kq * distance)
+                f = 1.0 / denom if denom > 1.0 else 1.0
+                f *= _spot(sx, sy, sz, table, j)
+                nx, ny, nz = pnv[3, k], pnv[4, k], pnv[5, k]
+                n_dot_s = sx * nx + sy * ny + sz * nz
+                kd = f * max(n_dot_s, 0.0)
+                dif[0, k] += kd * (idr * rho[0, k])
+                dif[1, k] += kd * (idg * rho[1, k])
+                dif[2, k] += kd * (idb * rho[2, k])
+                r_dot_v = (2.0 * n_dot_s * nx - sx) * pnv[6, k] + (2.0 * n_dot_s * ny - sy) * pnv[7, k]
+                r_dot_v = r_dot_v + (2.0 * n_dot_s * nz - sz) * pnv[8, k]
+                phong[k] = min(max(r_dot_v, 0.0), 1.0) if n_dot_s > 0.0 else 0.0
+                scale[k] = f
+        else:  # DIRECTIONAL
+            dsx, dsy, dsz = -table[j, 3], -table[j, 4], -table[j, 5]
+            for k in range(m):
+                sx, sy, sz, f = dsx, dsy, dsz, 1.0
+                nx, ny, nz = pnv[3, k], pnv[4, k], pnv[5, k]
+                n_dot_s = sx * nx + sy * ny + sz * nz
+                kd = f * max(n_dot_s, 0.0)
+                dif[0, k] += kd * (idr * rho[0, k])
+                dif[1, k] += kd * (idg * rho[1, k])
+                dif[2, k] += kd * (idb * rho[2, k])
+                r_dot_v = (2.0 * n_dot_s * nx - sx) * pnv[6, k] + (2.0 * n_dot_s * ny - sy) * pnv[7, k]
+                r_dot_v = r_dot_v + (2.0 * n_dot_s * nz - sz) * pnv[8, k]
+                phong[k] = min(max(r_dot_v, 0.0), 1.0) if n_dot_s > 0.0 else 0.0
+                scale[k] = f
+        if table[j, 18] == 0.0:
+            continue  # a black I_s adds exactly nothing
+        # The powers, only where there is a highlight and a non-zero rho_s.
+        for k in range(m):
+            q = mat[k]
+            if phong[k] > 0.0 and power[q] != -2:
+                ks = scale[k] * _power(phong[k], alpha[q], power[q])
+                spe[0, k] += ks * (table[j, 9] * rho_s[q, 0])
+                spe[1, k] += ks * (table[j, 10] * rho_s[q, 1])
+                spe[2, k] += ks * (table[j, 11] * rho_s[q, 2])
+    # --- film ---
+    k = 0
     for pix in range(count):
         hits = 0
         a0, a1, a2, d0, d1, d2, s0, s1, s2 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
         n0, n1, n2 = 0.0, 0.0, 0.0
         depth = np.inf
-        for i in range(pix * samples, (pix + 1) * samples):
-            if geom[i] < 0:
-                continue
+        end = (pix + 1) * samples
+        while k < m and lane[k] < end:
             hits += 1
-            # --- surface_lane ---
-            g = offsets[geom[i]] + prim[i]
-            dx, dy, dz = np.float64(directions[i, 0]), np.float64(directions[i, 1]), np.float64(directions[i, 2])
-            vx, vy, vz = -dx, -dy, -dz
-            gx, gy, gz = np.float64(ng[i, 0]), np.float64(ng[i, 1]), np.float64(ng[i, 2])
-            length = math.sqrt(gx * gx + gy * gy + gz * gz)
-            if length > 0.0 and math.isfinite(length):
-                inv = 1.0 / length
-                gx, gy, gz = gx * inv, gy * inv, gz * inv
-            else:
-                gx, gy, gz = vx, vy, vz
-            c = g if has_corners else 0
-            u = np.float64(bu[i])
-            v = np.float64(bv[i])
-            w0 = 1.0 - u - v
-            ix = w0 * np.float64(corner_normals[c, 0, 0]) + u * np.float64(corner_normals[c, 1, 0])
-            ix = ix + v * np.float64(corner_normals[c, 2, 0])
-            iy = w0 * np.float64(corner_normals[c, 0, 1]) + u * np.float64(corner_normals[c, 1, 1])
-            iy = iy + v * np.float64(corner_normals[c, 2, 1])
-            iz = w0 * np.float64(corner_normals[c, 0, 2]) + u * np.float64(corner_normals[c, 1, 2])
-            iz = iz + v * np.float64(corner_normals[c, 2, 2])
-            length = math.sqrt(ix * ix + iy * iy + iz * iz)
-            if has_corners and length > 0.0 and math.isfinite(length) and not flat[g]:
-                inv = 1.0 / length
-                nx, ny, nz = ix * inv, iy * inv, iz * inv
-            else:
-                nx, ny, nz = gx, gy, gz
-            if gx * vx + gy * vy + gz * vz < 0.0:
-                nx, ny, nz = -nx, -ny, -nz
-            t = np.float64(tfar[i])
-            px = np.float64(origins[i, 0]) + t * dx
-            py = np.float64(origins[i, 1]) + t * dy
-            pz = np.float64(origins[i, 2]) + t * dz
-            # --- shade_lane ---
-            q = material[g]
+            q = mat[k]
             a0 += rho_a[q, 0] * total_ambient[0]
             a1 += rho_a[q, 1] * total_ambient[1]
             a2 += rho_a[q, 2] * total_ambient[2]
-            dr, dg, db, sr, sg, sb = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-            for j in range(n_lights):
-                code = codes[j]
-                if code == AMBIENT:
-                    continue
-                if code == DIRECTIONAL:
-                    sx, sy, sz = -table[j, 3], -table[j, 4], -table[j, 5]
-                    f = 1.0
-                else:
-                    tx, ty, tz = table[j, 0] - px, table[j, 1] - py, table[j, 2] - pz
-                    distance = math.sqrt(tx * tx + ty * ty + tz * tz)
-                    if distance > 0.0:
-                        inv = 1.0 / distance
-                        sx, sy, sz = tx * inv, ty * inv, tz * inv
-                    else:
-                        sx, sy, sz = 0.0, 0.0, 0.0
-                    denom = table[j, 12] + distance * (table[j, 13] + table[j, 14] * distance)
-                    f = 1.0 / denom if denom > 1.0 else 1.0
-                if code == SPOT:
-                    f *= _spot(sx, sy, sz, table, j)
-                n_dot_s = sx * nx + sy * ny + sz * nz
-                kd = f * max(n_dot_s, 0.0)
-                dr += kd * (table[j, 6] * rho_d[q, 0])
-                dg += kd * (table[j, 7] * rho_d[q, 1])
-                db += kd * (table[j, 8] * rho_d[q, 2])
-                if n_dot_s > 0.0 and power[q] != -2 and table[j, 18] != 0.0:
-                    r_dot_v = (2.0 * n_dot_s * nx - sx) * vx + (2.0 * n_dot_s * ny - sy) * vy
-                    r_dot_v = r_dot_v + (2.0 * n_dot_s * nz - sz) * vz
-                    phong = min(max(r_dot_v, 0.0), 1.0)
-                    if phong > 0.0:
-                        ks = f * _power(phong, alpha[q], power[q])
-                        sr += ks * (table[j, 9] * rho_s[q, 0])
-                        sg += ks * (table[j, 10] * rho_s[q, 1])
-                        sb += ks * (table[j, 11] * rho_s[q, 2])
-            d0 += dr
-            d1 += dg
-            d2 += db
-            s0 += sr
-            s1 += sg
-            s2 += sb
-            n0 += nx
-            n1 += ny
-            n2 += nz
+            d0 += dif[0, k]
+            d1 += dif[1, k]
+            d2 += dif[2, k]
+            s0 += spe[0, k]
+            s1 += spe[1, k]
+            s2 += spe[2, k]
+            n0 += pnv[3, k]
+            n1 += pnv[4, k]
+            n2 += pnv[5, k]
+            px, py, pz = pnv[0, k], pnv[1, k], pnv[2, k]
             depth = min(depth, (eye[0] - px) * w[0] + (eye[1] - py) * w[1] + (eye[2] - pz) * w[2])
-        # --- film ---
+            k += 1
         if samples > 1:
             coverage = hits / samples
             a0, a1, a2 = a0 / samples, a1 / samples, a2 / samples

@@ -10,6 +10,7 @@ one. Tolerances: the kernels compute in float64 like the numpy code, so passes
 
 from __future__ import annotations
 
+import copy
 import sys
 import threading
 
@@ -59,7 +60,9 @@ def test_compiled_kernels_match_numpy(name, samples, monkeypatch):
 
 @needs_numba
 @pytest.mark.parametrize("samples", [1, 3])
-@pytest.mark.parametrize("name", ["mesh", "spotlight", "orthographic", "colored-lights"])
+@pytest.mark.parametrize(
+    "name", ["mesh", "spotlight", "orthographic", "colored-lights", "directional", "spot-penumbra"]
+)
 def test_fused_band_loop_matches_trace_and_shade_surface(name, samples):
     scene = load(name)
     prep = raycaster.prepare(scene, 80, 60)
@@ -73,7 +76,9 @@ def test_fused_band_loop_matches_trace_and_shade_surface(name, samples):
     prep._any_curved = True  # force trace + shade_surface + film on the same triangles
     assert not render_module._context(prep).fused
     unfused = raycaster.render(scene, 80, 60, samples, 1, prepared=prep)
-    assert_frames_close(fused, unfused)
+    # The same arithmetic in the same order, only in other loops: equal to the bit.
+    for name in PASSES:
+        np.testing.assert_array_equal(getattr(fused, name), getattr(unfused, name), err_msg=name)
 
 
 @needs_numba
@@ -377,3 +382,35 @@ def test_streamed_png_equals_the_png_of_the_whole_frame(tmp_path, pass_name, exp
     np.testing.assert_array_equal(pixels, b.get_pixels(oiio.UINT8))
     assert pixels.max() > 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.png", "s.png"]
+
+
+@needs_numba
+@pytest.mark.parametrize("samples", [1, 2])
+def test_fused_loop_with_every_light_type_at_once(samples, monkeypatch):
+    """One light of each type, a point light with a black I_s (its power loop is
+    skipped) and one with attenuation, on the fused path: the same to the bit as
+    trace + shade_surface + film, and as numpy to float32 rounding."""
+    from raycaster import Light
+
+    scene = copy.deepcopy(load("mesh"))
+    scene.lights = [
+        Light("ambient", ambient=(0.05, 0.1, 0.15)),
+        Light("directional", direction=(-0.3, -1.0, -0.4), diffuse=(0.4, 0.3, 0.2), specular=(0.5, 0.5, 0.5)),
+        Light("point", position=(2.0, 3.0, 4.0), diffuse=(0.6, 0.6, 0.6), specular=(0.0, 0.0, 0.0)),
+        Light("point", position=(-3.0, 1.0, 2.0), diffuse=(0.9, 0.5, 0.5), specular=(1.0, 1.0, 1.0),
+              attenuation=(0.2, 0.1, 0.05)),
+        Light("spot", position=(0.0, 4.0, 3.0), direction=(0.0, -1.0, -0.7), diffuse=(0.7, 0.7, 0.9),
+              specular=(0.8, 0.8, 0.8), cutoff_deg=30.0, exponent=2.0, penumbra_deg=5.0),
+    ]  # fmt: skip
+    prep = raycaster.prepare(scene, 72, 54)
+    assert render_module._context(prep).fused
+    fused = raycaster.render(scene, 72, 54, samples, 2, prepared=prep)
+    assert fused.specular.max() > 0 and fused.diffuse.max() > 0
+    prep._any_curved = True  # force the unfused compiled kernels on the same triangles
+    unfused = raycaster.render(scene, 72, 54, samples, 2, prepared=prep)
+    for name in PASSES:
+        np.testing.assert_array_equal(getattr(fused, name), getattr(unfused, name), err_msg=name)
+    monkeypatch.setenv("RAYCASTER_NUMBA", "0")
+    prep._any_curved = None
+    plain = raycaster.render(scene, 72, 54, samples, 2, prepared=prep)
+    assert_frames_close(fused, plain)
