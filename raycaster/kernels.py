@@ -13,7 +13,7 @@ kernels do each stage in one loop that keeps a lane's values in registers:
 - ``shade``: the lecture's model (:func:`raycaster.shading.phong_model`),
   per lane and light, in float64;
 - ``film``: the box filter of a band's samples into its pixels;
-- ``render_band``: the last three fused into one pass, for scenes with no
+- ``render_band``: the last three fused into one call per band, for scenes with no
   curved primitive parts to refine.
 
 The loops themselves are in :mod:`raycaster.kernels_numba`.
