@@ -222,6 +222,15 @@ def build_times(name: str, load, width: int = 512) -> dict:
     es.run(np.zeros((1, 3), np.float32), np.array([[0, 0, 1]], np.float32), output=1)
     build_s = time.perf_counter() - start
     del keep
+    # Our part timed by itself: prepare() with the Embree scene left out.
+    real = render_module.Accelerator
+    render_module.Accelerator = lambda geometries, robust=True: None
+    try:
+        start = time.perf_counter()
+        raycaster.prepare(scene, width, width)
+        ours_s = time.perf_counter() - start
+    finally:
+        render_module.Accelerator = real
     return {
         "name": name,
         "triangles": prep.triangle_count,
@@ -229,7 +238,7 @@ def build_times(name: str, load, width: int = 512) -> dict:
         "prepare": prepare_s,
         "copy": copy_s,
         "build": build_s,
-        "ours": prepare_s - copy_s - build_s,
+        "ours": ours_s,
     }
 
 
@@ -369,7 +378,8 @@ def main(argv: list[str] | None = None) -> None:
         print(f"\nFit, {label}: seconds = {a * 1e3:.1f} ms + {b:.4f} s x Mpix; largest deviation {dev:.0%}")
 
     print("\n## Load and build against triangles\n")
-    print("prepare = ours (tessellation/transforms, normal and material tables) + embreex copy loop + Embree build.\n")
+    print("prepare = ours (tessellation/transforms, normal and material tables; timed with the Embree scene left out)")
+    print("+ embreex copy loop + Embree build (each timed apart on a scene of its own).\n")
     print("| mesh | triangles | load s | prepare s | ours s | embreex copy s | Embree build s |")
     print("| --- | ---: | ---: | ---: | ---: | ---: | ---: |")
     for r in triangle_scaling(quick):
