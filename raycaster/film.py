@@ -349,7 +349,31 @@ def chunk_rows(width: int) -> int:
     return min(CHUNK_ROWS, max(16, by_bytes))
 
 
-class StreamingEXR:
+class _StreamingImage:
+    """What the two streaming writers share: the file opened for scanlines, bands in order."""
+
+    path: Path
+    final: Path
+    next_row: int
+
+    def _open(self, spec) -> None:
+        import OpenImageIO as oiio
+
+        self.out = oiio.ImageOutput.create(str(self.path))
+        if self.out is None or not self.out.open(str(self.path), spec):
+            err = self.out.geterror() if self.out is not None else oiio.geterror()
+            raise OutputError(f"{self.final}: OpenImageIO cannot write this file: {err}")
+
+    def _check_order(self, row0: int) -> None:
+        if row0 != self.next_row:
+            raise ValueError(f"bands must be written in order: expected row {self.next_row}, got {row0}")
+
+    def _write_scanlines(self, row0: int, row1: int, data: np.ndarray) -> None:
+        if not self.out.write_scanlines(row0, row1, 0, data):
+            raise OutputError(f"{self.final}: writing failed: {self.out.geterror() or 'disk full?'}")
+
+
+class StreamingEXR(_StreamingImage):
     """An EXR of every pass, written band by band, top to bottom, as bands finish.
 
     Bands are copied into one chunk of :func:`chunk_rows` rows, split across
@@ -383,16 +407,12 @@ class StreamingEXR:
         names, _ = Frame.empty(1, 1, np.zeros(3)).exr_channels()
         spec = _spec(self.width, self.height, names, oiio.FLOAT, self.metadata)
         spec.attribute("compression", "zip")
-        self.out = oiio.ImageOutput.create(str(self.path))
-        if self.out is None or not self.out.open(str(self.path), spec):
-            err = self.out.geterror() if self.out is not None else oiio.geterror()
-            raise OutputError(f"{self.final}: OpenImageIO cannot write this file: {err}")
+        self._open(spec)
         return self
 
     def write_rows(self, row0: int, band: Frame) -> None:
         """Write ``band`` (a :class:`Frame` of whole rows) as rows ``row0 ..``; bands must come in order."""
-        if row0 != self.next_row:
-            raise ValueError(f"bands must be written in order: expected row {self.next_row}, got {row0}")
+        self._check_order(row0)
         if self._chunk is None:
             self._chunk = np.empty((chunk_rows(self.width), self.width, 17), np.float32)
         size = self._chunk.shape[0]
@@ -409,9 +429,7 @@ class StreamingEXR:
 
     def _flush(self) -> None:
         if self.next_row > self._written:
-            data = self._chunk[: self.next_row - self._written]
-            if not self.out.write_scanlines(self._written, self.next_row, 0, data):
-                raise OutputError(f"{self.final}: writing failed: {self.out.geterror() or 'disk full?'}")
+            self._write_scanlines(self._written, self.next_row, self._chunk[: self.next_row - self._written])
             self._written = self.next_row
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: object) -> bool:
@@ -425,7 +443,7 @@ class StreamingEXR:
         return False
 
 
-class StreamingPNG:
+class StreamingPNG(_StreamingImage):
     """An 8-bit sRGB PNG of one pass, written band by band, top to bottom, as bands finish.
 
     Each band is display-encoded as :func:`write_image` does (:func:`pass_image`)
@@ -463,19 +481,15 @@ class StreamingPNG:
 
         spec = _spec(self.width, self.height, ["R", "G", "B"], oiio.UINT8, {})
         spec.attribute("oiio:ColorSpace", "srgb_rec709_scene")
-        self.out = oiio.ImageOutput.create(str(self.path))
-        if self.out is None or not self.out.open(str(self.path), spec):
-            err = self.out.geterror() if self.out is not None else oiio.geterror()
-            raise OutputError(f"{self.final}: OpenImageIO cannot write this file: {err}")
+        self._open(spec)
         return self
 
     def write_rows(self, row0: int, band: Frame) -> None:
         """Write ``band`` (a :class:`Frame` of whole rows) as rows ``row0 ..``; bands must come in order."""
-        if row0 != self.next_row:
-            raise ValueError(f"bands must be written in order: expected row {self.next_row}, got {row0}")
-        image = np.ascontiguousarray(pass_image(band, self.pass_name, self.exposure))
-        if not self.out.write_scanlines(row0, row0 + band.height, 0, image):
-            raise OutputError(f"{self.final}: writing failed: {self.out.geterror() or 'disk full?'}")
+        self._check_order(row0)
+        self._write_scanlines(
+            row0, row0 + band.height, np.ascontiguousarray(pass_image(band, self.pass_name, self.exposure))
+        )
         self.next_row = row0 + band.height
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: object) -> bool:
