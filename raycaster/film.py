@@ -10,9 +10,12 @@ clamp to [0, 1], then the sRGB transfer function (OIIO's colour conversion).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
+import sys
 import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -414,7 +417,7 @@ class StreamingEXR(_StreamingImage):
         """Write ``band`` (a :class:`Frame` of whole rows) as rows ``row0 ..``; bands must come in order."""
         self._check_order(row0)
         if self._chunk is None:
-            self._chunk = np.empty((chunk_rows(self.width), self.width, 17), np.float32)
+            self._chunk = np.empty((min(self.height, chunk_rows(self.width)), self.width, 17), np.float32)
         size = self._chunk.shape[0]
         done = 0
         while done < band.height:
@@ -493,7 +496,14 @@ class StreamingPNG(_StreamingImage):
         self.next_row = row0 + band.height
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: object) -> bool:
-        ok = self.out.close()
+        if exc_type is None:
+            ok = self.out.close()
+        else:
+            # An unfinished PNG: libpng says "No IDATs written into file" on closing
+            # it, straight to file descriptor 2, under the CLI's own one line. The
+            # temporary file is thrown away anyway.
+            with _c_stderr_silenced():
+                ok = self.out.close()
         if exc_type is None:
             if not ok or self.next_row != self.height:
                 raise OutputError(f"{self.final}: writing failed: {self.out.geterror() or 'incomplete image'}")
@@ -501,6 +511,28 @@ class StreamingPNG(_StreamingImage):
                 # As in _write_buffer: OIIO's PNG writer reports no error when the disk fills.
                 raise OutputError(f"{self.final}: writing failed: the file written is incomplete")
         return False
+
+
+@contextlib.contextmanager
+def _c_stderr_silenced() -> Iterator[None]:
+    """Send what C libraries write to file descriptor 2 to the null device, for a moment.
+
+    For the calling thread's cleanup after a failure, once the worker threads are
+    done; Python's own ``sys.stderr`` is flushed first and restored after.
+    """
+    sys.stderr.flush()
+    try:
+        saved = os.dup(2)
+    except OSError:  # no stderr at all: nothing to silence
+        yield
+        return
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
 
 
 def write_image(

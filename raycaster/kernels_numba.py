@@ -390,8 +390,9 @@ def render_band(
     It runs in passes over the band's hit lanes, with a structure of arrays in
     between: the surface record (:func:`surface_lane`, written out in place:
     numba's inlining of it made the loop two to three times slower); then, per
-    light, the lecture's model (:func:`shade_lane`) as one branch-free loop that
-    LLVM vectorises, and the specular powers where there is a highlight; then
+    light, the lecture's model (:func:`shade_lane`) as one branch-free loop
+    (LLVM vectorises those of point and directional lights; a spot's ``acos``
+    keeps its loop scalar), and the specular powers where there is a highlight; then
     the box filter into the passes. Each lane's arithmetic is the per-lane
     functions', in their order, so the answers are theirs to the bit.
     ``tests/test_performance_paths.py`` checks it against them (and the numpy
@@ -476,7 +477,8 @@ def render_band(
             for k in range(m):
                 tx, ty, tz = lx - pnv[0, k], ly - pnv[1, k], lz - pnv[2, k]
                 distance = math.sqrt(tx * tx + ty * ty + tz * tz)
-                # A light on the point gives s = 0, as shade_lane's branch does.
+                # A light on the point gives s = 0, as shade_lane's branch does (for
+                # a finite point; Embree's hits always are).
                 inv = 1.0 / distance if distance > 0.0 else 0.0
                 sx, sy, sz = tx * inv, ty * inv, tz * inv
                 denom = kc + distance * (kl + kq * distance)
@@ -495,7 +497,8 @@ def render_band(
             for k in range(m):
                 tx, ty, tz = lx - pnv[0, k], ly - pnv[1, k], lz - pnv[2, k]
                 distance = math.sqrt(tx * tx + ty * ty + tz * tz)
-                # A light on the point gives s = 0, as shade_lane's branch does.
+                # A light on the point gives s = 0, as shade_lane's branch does (for
+                # a finite point; Embree's hits always are).
                 inv = 1.0 / distance if distance > 0.0 else 0.0
                 sx, sy, sz = tx * inv, ty * inv, tz * inv
                 denom = kc + distance * (kl + kq * distance)

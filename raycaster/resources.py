@@ -13,9 +13,10 @@ file's size is the user's to see):
 * the frame: :data:`FRAME_BYTES_PER_PIXEL` for the 17 float32 channels of
   :class:`raycaster.film.Frame`, and as much again for the contiguous copy the
   EXR writer hands to OpenImageIO. A render that allocates no whole frame (a
-  streamed EXR, or a render into a frame the caller already holds) passes
-  ``streaming=True``, and this term becomes the streaming writer's chunk of
-  rows (:func:`raycaster.film.chunk_rows`), a small overestimate for the latter;
+  streamed EXR or PNG, or a render into a frame the caller already holds)
+  passes ``streaming=True``, and this term becomes the streaming EXR writer's
+  chunk of rows (:func:`raycaster.film.chunk_rows`), a small overestimate for
+  the other two;
 * the bands in flight: each worker thread holds one band of rays and its
   float64 working arrays, :data:`BYTES_PER_RAY` per ray.
 """

@@ -299,11 +299,38 @@ def test_a_failed_write_keeps_the_old_output(tmp_path, monkeypatch, capsys, name
     assert [p.name for p in tmp_path.iterdir()] == [name]
 
 
+_FAIL_SECOND_BAND = """
+import errno, sys
+from raycaster import cli, film
+calls = []
+write_rows = film.StreamingPNG.write_rows
+def failing(self, row0, band):
+    calls.append(row0)
+    if len(calls) == 2:
+        raise OSError(errno.EIO, "Input/output error")
+    write_rows(self, row0, band)
+film.StreamingPNG.write_rows = failing
+sys.exit(cli.main(sys.argv[1:]))
+"""
+
+
+def test_a_streamed_png_that_fails_half_way_says_one_line(tmp_path):
+    """In a real process, so that what C libraries write to file descriptor 2 is seen
+    too: closing the unfinished PNG must not add libpng's "No IDATs written"."""
+    out = tmp_path / "out.png"
+    cmd = [sys.executable, "-c", _FAIL_SECOND_BAND, "render", str(LECTURE), "-o", str(out)]
+    done = subprocess.run([*cmd, "--width", "200", "--height", "150"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2
+    assert done.stderr == f"error: {out}: cannot write: Input/output error\n"
+    assert list(tmp_path.iterdir()) == []
+
+
 # -- Ctrl-C -----------------------------------------------------------------------------
 
 
-def test_sigint_stops_a_render_promptly_and_leaves_nothing(tmp_path):
-    out = tmp_path / "out.exr"
+@pytest.mark.parametrize("suffix", [".exr", ".png"])  # both stream band by band
+def test_sigint_stops_a_render_promptly_and_leaves_nothing(tmp_path, suffix):
+    out = tmp_path / f"out{suffix}"
     # Half a minute of work on two cores today: still rendering when interrupted, however much faster it gets.
     cmd = [sys.executable, "-m", "raycaster.cli", "render", str(SCENES / "colored-lights.toml"), "-o", str(out)]
     proc = subprocess.Popen(
