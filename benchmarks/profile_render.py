@@ -72,7 +72,7 @@ def stage_table(side: int, repeats: int) -> tuple:
         for _ in range(repeats):
             clock = dict.fromkeys(("camera rays", "Embree run(output=1)", "fused kernel (surface, shading, film)"), 0.0)
             start = time.perf_counter()
-            band_loop(prep, ctx, bands, render_module._empty_frame(side, side) if fresh else reused, clock)
+            band_loop(prep, ctx, bands, raycaster.Frame.allocate(side, side) if fresh else reused, clock)
             clock["total"] = time.perf_counter() - start
             runs.append(clock)
         columns[label] = {k: float(np.median([r[k] for r in runs])) * 1e3 / mpix for k in runs[0]}

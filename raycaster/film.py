@@ -37,6 +37,21 @@ class OutputError(SceneError):
     """An output path or format that cannot be written (exit status 2 in the CLI)."""
 
 
+#: Every pass of a :class:`Frame`, in field (and EXR) order, with its channel count:
+#: 1 for an (H, W) pass, 3 for an (H, W, 3) one.
+PASS_CHANNELS = (
+    ("color", 3),
+    ("alpha", 1),
+    ("depth", 1),
+    ("normal", 3),
+    ("ambient", 3),
+    ("diffuse", 3),
+    ("specular", 3),
+)
+#: float32 channels per pixel of a whole frame: one pixel of the EXR.
+FRAME_CHANNELS = sum(channels for _, channels in PASS_CHANNELS)
+
+
 @dataclass
 class Frame:
     """A rendered image with all its passes, indexed ``(row, col)``.
@@ -87,13 +102,21 @@ class Frame:
             specular=np.zeros((height, width, 3), np.float32),
         )
 
+    @classmethod
+    def allocate(cls, height: int, width: int) -> Frame:
+        """A frame of uninitialised float32 passes, for a renderer that writes every pixel."""
+        return cls(**{
+            name: np.empty((height, width) if channels == 1 else (height, width, channels), np.float32)
+            for name, channels in PASS_CHANNELS
+        })  # fmt: skip
+
+    def map(self, fn) -> Frame:
+        """A frame of ``fn(pass)`` for every pass (the metadata is shared)."""
+        return Frame(**{name: fn(getattr(self, name)) for name, _ in PASS_CHANNELS}, metadata=self.metadata)
+
     def rows(self, row0: int, row1: int) -> Frame:
         """Rows ``row0 .. row1 - 1`` of every pass, as views (the metadata is shared)."""
-        return Frame(
-            color=self.color[row0:row1], alpha=self.alpha[row0:row1], depth=self.depth[row0:row1],
-            normal=self.normal[row0:row1], ambient=self.ambient[row0:row1], diffuse=self.diffuse[row0:row1],
-            specular=self.specular[row0:row1], metadata=self.metadata,
-        )  # fmt: skip
+        return self.map(lambda a: a[row0:row1])
 
     def exr_channels(self, out: np.ndarray | None = None) -> tuple[list[str], np.ndarray]:
         """Channel names and every pass as one array, in EXR order.
@@ -114,13 +137,8 @@ class Frame:
         names += [f"{layer}.{c}" for layer in ("ambient", "diffuse", "specular") for c in "RGB"]
         data = np.concatenate(
             [
-                self.color,
-                self.alpha[..., None],
-                self.depth[..., None],
-                self.normal,
-                self.ambient,
-                self.diffuse,
-                self.specular,
+                getattr(self, name)[..., None] if channels == 1 else getattr(self, name)
+                for name, channels in PASS_CHANNELS
             ],
             axis=-1,
             out=out,
@@ -348,7 +366,7 @@ MAX_CHUNK_BYTES = 32 * 2**20
 
 def chunk_rows(width: int) -> int:
     """Rows per write of a :class:`StreamingEXR` ``width`` pixels wide (17 float32 channels a pixel)."""
-    by_bytes = (MAX_CHUNK_BYTES // (max(1, width) * 17 * 4)) // 16 * 16
+    by_bytes = (MAX_CHUNK_BYTES // (max(1, width) * FRAME_CHANNELS * 4)) // 16 * 16
     return min(CHUNK_ROWS, max(16, by_bytes))
 
 
@@ -417,7 +435,7 @@ class StreamingEXR(_StreamingImage):
         """Write ``band`` (a :class:`Frame` of whole rows) as rows ``row0 ..``; bands must come in order."""
         self._check_order(row0)
         if self._chunk is None:
-            self._chunk = np.empty((min(self.height, chunk_rows(self.width)), self.width, 17), np.float32)
+            self._chunk = np.empty((min(self.height, chunk_rows(self.width)), self.width, FRAME_CHANNELS), np.float32)
         size = self._chunk.shape[0]
         done = 0
         while done < band.height:

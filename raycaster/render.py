@@ -37,7 +37,7 @@ import numpy as np
 from . import kernels
 from .accel import Accelerator
 from .errors import SceneError
-from .film import Frame
+from .film import PASS_CHANNELS, Frame
 from .lights import Light
 from .materials import Material
 from .resources import check_render_memory
@@ -526,14 +526,7 @@ def _film_numpy(prep, surf, ambient, diffuse, specular, samples, count, out: Fra
 
 def _band_views(frame: Frame, row0: int, row1: int) -> Frame:
     """Rows ``row0 .. row1 - 1`` of every pass as (pixels, ...) views, for the film to fill."""
-
-    def rows(a: np.ndarray) -> np.ndarray:
-        return a[row0:row1].reshape((row1 - row0) * a.shape[1], *a.shape[2:])
-
-    return Frame(
-        color=rows(frame.color), alpha=rows(frame.alpha), depth=rows(frame.depth), normal=rows(frame.normal),
-        ambient=rows(frame.ambient), diffuse=rows(frame.diffuse), specular=rows(frame.specular),
-    )  # fmt: skip
+    return frame.rows(row0, row1).map(lambda a: a.reshape((row1 - row0) * a.shape[1], *a.shape[2:]))
 
 
 def _render_band(
@@ -700,7 +693,7 @@ def render(
     check_render_memory(width, height, samples, threads=threads, band_pixels=BAND_PIXELS, streaming=out is not None)
     prepared = prepared_for(scene, width, height, prepared)
     # Every pixel is written by its band, so the passes need no filling first.
-    frame = _empty_frame(height, width) if out is None else out
+    frame = Frame.allocate(height, width) if out is None else out
     bands = _bands(width, height, samples)
     cancel = cancel or threading.Event()
     ctx = _context(prepared)
@@ -753,27 +746,14 @@ def prepared_for(scene: Scene, width: int, height: int, prepared: PreparedScene 
 
 def _check_out(frame: Frame, height: int, width: int) -> None:
     """Raise ValueError, naming the pass, unless the bands can write into ``frame``'s passes in place."""
-    for name, channels in (("color", 3), ("alpha", 0), ("depth", 0), ("normal", 3), ("ambient", 3),
-                           ("diffuse", 3), ("specular", 3)):  # fmt: skip
+    for name, channels in PASS_CHANNELS:
         a = getattr(frame, name)
-        shape = (height, width, channels) if channels else (height, width)
+        shape = (height, width) if channels == 1 else (height, width, channels)
         if not isinstance(a, np.ndarray) or a.shape != shape or a.dtype != np.float32:
             got = f"{a.dtype} {a.shape}" if isinstance(a, np.ndarray) else type(a).__name__
             raise ValueError(f"out.{name}: must be float32 of shape {shape} for this render, got {got}")
         if not (a.flags.c_contiguous and a.flags.writeable):
             raise ValueError(f"out.{name}: must be a writeable C-contiguous array (the bands write into it in place)")
-
-
-def _empty_frame(height: int, width: int) -> Frame:
-    return Frame(
-        color=np.empty((height, width, 3), np.float32),
-        alpha=np.empty((height, width), np.float32),
-        depth=np.empty((height, width), np.float32),
-        normal=np.empty((height, width, 3), np.float32),
-        ambient=np.empty((height, width, 3), np.float32),
-        diffuse=np.empty((height, width, 3), np.float32),
-        specular=np.empty((height, width, 3), np.float32),
-    )
 
 
 def _bands(width: int, height: int, samples: int) -> list[tuple[int, int]]:
@@ -892,7 +872,7 @@ def render_to_file(
         if cancel.is_set():
             return None
         row0, row1 = bands[i]
-        band = _empty_frame(row1 - row0, width)
+        band = Frame.allocate(row1 - row0, width)
         _render_band(prepared, band, row0, row1, samples, seed, local=True, ctx=ctx)
         return band
 
@@ -1003,7 +983,7 @@ def shade_ray(
         # render() shades this scene in the fused loop: take the passes from that
         # very loop (on this one ray), so shade_ray answers with the render's own
         # code; the per-light terms above explain them, term by term.
-        out = _band_views(_empty_frame(1, 1), 0, 1)
+        out = _band_views(Frame.allocate(1, 1), 0, 1)
         _shade_rays(prep, ctx, o.astype(np.float32), d.astype(np.float32), 1, out)
         if out.alpha[0] > 0:
             ambient, diffuse, specular = (out.ambient.astype(np.float64), out.diffuse.astype(np.float64),

@@ -29,14 +29,14 @@ import re
 from pathlib import Path
 
 from .errors import SceneError
-from .film import chunk_rows
+from .film import FRAME_CHANNELS, chunk_rows
 
 #: float32 bytes per pixel of a :class:`raycaster.film.Frame` (colour 3, alpha,
 #: depth, normal 3, ambient 3, diffuse 3, specular 3: 17 channels).
-FRAME_BYTES_PER_PIXEL = 17 * 4
+FRAME_BYTES_PER_PIXEL = FRAME_CHANNELS * 4
 #: The EXR writer's copy of the frame as one (H, W, 17) array; when streaming,
 #: the same per pixel of its chunk of rows (:func:`raycaster.film.chunk_rows`).
-OUTPUT_BYTES_PER_PIXEL = 17 * 4
+OUTPUT_BYTES_PER_PIXEL = FRAME_CHANNELS * 4
 #: Working set per ray in flight: the ray, Embree's hit record and the float64
 #: surface and shading arrays, with room to spare (measured peaks are lower).
 BYTES_PER_RAY = 512

@@ -279,7 +279,7 @@ def test_render_into_a_given_frame_reuses_it_and_matches_a_fresh_render(name, nu
     prep = raycaster.prepare(scene, 48, 32)
     fresh = raycaster.render(scene, 48, 32, 2, 2, prepared=prep)
     # A frame of garbage: every pixel of every pass must be overwritten.
-    out = render_module._empty_frame(32, 48)
+    out = raycaster.Frame.allocate(32, 48)
     for name in PASSES:
         getattr(out, name)[...] = np.nan
     got = raycaster.render(scene, 48, 32, 2, 2, prepared=prep, out=out)
@@ -299,7 +299,7 @@ def test_render_into_a_given_frame_reuses_it_and_matches_a_fresh_render(name, nu
 )
 def test_render_into_a_wrong_frame_is_refused_before_any_work(spoil, message, monkeypatch):
     scene = load("mesh")
-    out = render_module._empty_frame(32, 48)
+    out = raycaster.Frame.allocate(32, 48)
     spoil(out)
     monkeypatch.setattr(render_module, "prepare", lambda *a, **k: pytest.fail("prepare() ran"))
     with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
@@ -330,7 +330,7 @@ class _RecordingEXR:
 def _stream_bands(stream, height: int, band_rows: int) -> None:
     for row0 in range(0, height, band_rows):
         rows = min(band_rows, height - row0)
-        band = render_module._empty_frame(rows, 640)
+        band = raycaster.Frame.allocate(rows, 640)
         for name in PASSES:
             getattr(band, name)[...] = row0
         stream.write_rows(row0, band)
