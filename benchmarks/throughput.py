@@ -329,15 +329,14 @@ def main(argv: list[str] | None = None) -> None:
     print(f"## Throughput: {w}x{h}, icosphere of {t['triangles']:,} triangles, {t['hit']:.0%} of pixels hit\n")
     print("| what | threads | seconds | Mrays/s |")
     print("| --- | ---: | ---: | ---: |")
-    for threads in (1, 2):
-        print(f"| bare embreex `run(output=1)` | {threads} | {t[f'bare{threads}']:.3f} | "
-              f"{mrays(rays, t[f'bare{threads}'])} |")  # fmt: skip
-    for threads in (1, 2):
-        print(f"| raycaster render, all passes | {threads} | {t[f'ours{threads}']:.3f} | "
-              f"{mrays(rays, t[f'ours{threads}'])} |")  # fmt: skip
-    for threads in (1, 2):
-        print(f"| raycaster render, all passes, into a reused frame (`out=`) | {threads} | "
-              f"{t[f'reuse{threads}']:.3f} | {mrays(rays, t[f'reuse{threads}'])} |")  # fmt: skip
+    ours = (
+        ("raycaster render, all passes", "ours"),
+        ("raycaster render, all passes, into a reused frame (`out=`)", "reuse"),
+    )
+    for label, key in (("bare embreex `run(output=1)`", "bare"), *ours):
+        for threads in (1, 2):
+            seconds = t[f"{key}{threads}"]
+            print(f"| {label} | {threads} | {seconds:.3f} | {mrays(rays, seconds)} |")
     o3 = t["open3d"]
     if "skipped" in o3:
         print(f"| Open3D `cast_rays` | - | skipped: {o3['skipped']} | |")
@@ -351,12 +350,11 @@ def main(argv: list[str] | None = None) -> None:
         print(f"| Mitsuba 3 `scalar_rgb` `direct`, 1 spp | 2 | {mi[2]:.3f} | {mrays(rays, mi[2])} (Mpix/s) |")
     print("\n| ratio | value | target |")
     print("| --- | ---: | --- |")
-    for threads in (1, 2):
-        print(f"| render / bare embreex, {threads} thread{'s' * (threads > 1)} | "
-              f"{t[f'bare{threads}'] / t[f'ours{threads}']:.2f} | >= 0.75 |")  # fmt: skip
-    for threads in (1, 2):
-        print(f"| render into a reused frame / bare embreex, {threads} thread{'s' * (threads > 1)} | "
-              f"{t[f'bare{threads}'] / t[f'reuse{threads}']:.2f} | >= 0.75 |")  # fmt: skip
+    renders = (("render", "ours"), ("render into a reused frame", "reuse"))
+    for label, key in renders:
+        for threads in (1, 2):
+            print(f"| {label} / bare embreex, {threads} thread{'s' * (threads > 1)} | "
+                  f"{t[f'bare{threads}'] / t[f'{key}{threads}']:.2f} | >= 0.75 |")  # fmt: skip
     print(f"| render speed-up, 2 threads over 1 | {t['ours1'] / t['ours2']:.2f} | >= 1.7 |")
     print(f"| render into a reused frame, speed-up, 2 threads over 1 | {t['reuse1'] / t['reuse2']:.2f} | >= 1.7 |")
     print(f"| bare embreex speed-up, 2 threads over 1 | {t['bare1'] / t['bare2']:.2f} | (the ceiling) |")
