@@ -354,22 +354,27 @@ def _refine_curved(prep, o, d, lanes, t, point, n, obj, refine) -> None:
 
 
 def shade_surface(
-    prep: PreparedScene, surf: SurfaceHits, directions: np.ndarray, *, keep_terms: bool = False
+    prep: PreparedScene,
+    surf: SurfaceHits,
+    directions: np.ndarray,
+    *,
+    keep_terms: bool = False,
+    ctx: _BandContext | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[LightTerms]]:
     """The ambient, diffuse and specular passes (each (m, 3)) at the hits of :func:`trace`.
 
     ``directions`` are the rays given to :func:`trace`. With ``keep_terms`` the
     per-light terms come from :func:`raycaster.shading.phong_model` as well (for the probe).
+    ``ctx``, a render's :func:`_context`, saves working out its light and
+    material tables again for every band.
     """
     d = _float_rays(directions)
-    m = surf.material
-    kern = kernels.get()
+    ctx = ctx or _context(prep)
     terms: list[LightTerms] = []
-    if kern is not None:
-        codes, table = kernels.pack_lights(prep.lights)
-        ambient, diffuse, specular = kern.shade(
-            surf.point, surf.normal, surf.lanes, d, m,
-            prep.rho_a, prep.rho_d, prep.rho_s, prep.alpha, specular_powers(prep), _total_ambient(prep), codes, table,
+    if ctx.kern is not None:
+        ambient, diffuse, specular = ctx.kern.shade(
+            surf.point, surf.normal, surf.lanes, d, surf.material,
+            prep.rho_a, prep.rho_d, prep.rho_s, prep.alpha, ctx.power, ctx.total_ambient, ctx.codes, ctx.table,
         )  # fmt: skip
         if keep_terms:
             terms = _phong(prep, surf, d, keep_terms=True)[3]
@@ -569,7 +574,7 @@ def _shade_rays(prep: PreparedScene, ctx: _BandContext, origins, directions, sam
         )  # fmt: skip
         return
     surf = trace(prep, origins, directions)
-    ambient, diffuse, specular, _ = shade_surface(prep, surf, directions)
+    ambient, diffuse, specular, _ = shade_surface(prep, surf, directions, ctx=ctx)
     if kern is None:
         _film_numpy(prep, surf, ambient, diffuse, specular, samples, count, out)
         return
