@@ -44,6 +44,17 @@ class RayHits:
         return self.geom >= 0
 
 
+def _box_and_sphere(vertices: np.ndarray) -> np.ndarray:
+    """(10,) float64: box ``lo``, ``hi``, then a sphere ``centre`` (the box's), ``radius`` around (V, 3) points."""
+    if len(vertices) == 0:
+        return np.array([np.inf] * 3 + [-np.inf] * 3 + [0.0] * 3 + [-1.0])
+    v = vertices.astype(np.float64)
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    radius = float(np.sqrt(np.max(np.einsum("ij,ij->i", v - centre, v - centre))))
+    return np.concatenate([lo, hi, centre, [radius]])
+
+
 class Accelerator:
     """An Embree scene holding one triangle geometry per scene object.
 
@@ -63,13 +74,18 @@ class Accelerator:
         self.robust = robust
         self._scene = rtcore_scene.EmbreeScene(robust=robust)
         self._meshes = []  # keep the geometry objects alive as long as the scene
+        bounds = []
         for vertices, faces in geometries:
-            self._meshes.append(
-                TriangleMesh(
-                    self._scene, np.ascontiguousarray(vertices, np.float32), np.ascontiguousarray(faces, np.int32)
-                )
-            )
+            vertices = np.ascontiguousarray(vertices, np.float32)
+            self._meshes.append(TriangleMesh(self._scene, vertices, np.ascontiguousarray(faces, np.int32)))
+            bounds.append(_box_and_sphere(vertices))
         self.empty = not geometries
+        #: (K, 10) float64, per geometry: the ``lo`` (3) and ``hi`` (3) corners of
+        #: the box around its vertices as Embree holds them (float32, in its
+        #: camera-relative frame), and a ``centre`` (3) and ``radius`` of a sphere
+        #: around them. No ray that misses both can hit the geometry. A geometry
+        #: without vertices gets an empty box (``lo > hi``) and radius -1.
+        self.bounds = np.array(bounds, np.float64).reshape(len(bounds), 10)
         if not self.empty:
             # embreex commits lazily on the first query without a lock: do it now,
             # before worker threads share the scene.

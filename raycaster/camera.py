@@ -148,6 +148,54 @@ class Camera:
         o, d = self.generate_rays(np.array([row + 0.5]), np.array([col + 0.5]), width, height)
         return o[0], d[0]
 
+    def pixel_bounds(
+        self, lo: np.ndarray, hi: np.ndarray, width: int, height: int, *, margin: int = 1
+    ) -> tuple[int, int, int, int] | None:
+        """The pixels whose rays can meet the box ``[lo, hi]``: a conservative rectangle.
+
+        A ray through image position ``(row, col)`` can only hit a point that
+        projects to that position, so the box's eight projected corners bound
+        every pixel a sample of which can hit inside it. ``margin`` pixels are
+        added on every side, far more than the float32 rounding of the rays.
+
+        Parameters
+        ----------
+        lo, hi : (3,) float
+            Opposite corners of a world-space box.
+        width, height : int
+            Image size in pixels.
+
+        Returns
+        -------
+        (row0, row1, col0, col1) or None
+            Rows ``row0 .. row1 - 1`` and columns ``col0 .. col1 - 1``, clipped to
+            the image (empty, ``row0 >= row1`` or ``col0 >= col1``, when the box is
+            out of view). None when no rectangle bounds it: for a perspective
+            camera, when part of the box is not in front of the COP.
+        """
+        corners = np.array([(x, y, z) for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        u, v, w = self.basis()
+        rel = corners - self.eye
+        a, b, depth = rel @ u, rel @ v, -(rel @ w)
+        if self.type == "perspective":
+            if not np.all(depth > 0.0):
+                return None
+            a, b = self.near_distance * a / depth, self.near_distance * b / depth
+        left, right, bottom, top = self.window_for(width, height)
+        cols = (a - left) / (right - left) * width
+        rows = (top - b) / (top - bottom) * height
+        if not (np.all(np.isfinite(cols)) and np.all(np.isfinite(rows))):
+            return None
+
+        def span(x: np.ndarray, n: int) -> tuple[int, int]:
+            # Position x lies in pixel floor(x); clip before the int cast so a far
+            # corner cannot overflow it.
+            first = np.clip(np.floor(x.min()) - margin, 0, n)
+            last = np.clip(np.floor(x.max()) + 1 + margin, 0, n)
+            return int(first), int(last)
+
+        return (*span(rows, height), *span(cols, width))
+
     def world_to_camera(self) -> np.ndarray:
         """(4, 4) matrix taking world points to camera space (camera looks down -z)."""
         u, v, w = self.basis()

@@ -67,8 +67,11 @@ def camera_rays(perspective, basis, window, near, width, height, offset, rows, c
 
 
 @jit
-def centre_rays(perspective, basis, window, near, width, height, offset, row0, row1, origins, directions):
+def centre_rays(perspective, basis, window, near, width, height, offset, row0, row1, first, last, origins, directions):
     """Rays through the pixel centres of rows ``row0 .. row1 - 1``, row-major.
+
+    Row ``row0 + i`` gets rays for its columns ``first[i] .. last[i] - 1`` only
+    (:func:`ray_spans`).
 
     :func:`_ray`'s arithmetic, term for term (so bit for bit), with what a row or
     a column shares worked out once: the inner loop is then branch-free and
@@ -83,10 +86,12 @@ def centre_rays(perspective, basis, window, near, width, height, offset, row0, r
     nwx, nwy, nwz = near * basis[2, 0], near * basis[2, 1], near * basis[2, 2]
     i = 0
     for r in range(row0, row1):
+        c0, c1 = first[r - row0], last[r - row0]
+        i -= c0  # so that i + c is the ray of column c
         y = top - (top - bottom) * ((r + 0.5) / height)
         yx, yy, yz = y * vx, y * vy, y * vz
         if perspective:
-            for c in range(width):
+            for c in range(c0, c1):
                 x = xs[c]
                 dx = x * ux + yx - nwx
                 dy = x * uy + yy - nwy
@@ -99,7 +104,7 @@ def centre_rays(perspective, basis, window, near, width, height, offset, row0, r
                 origins[i + c, 1] = offset[1]
                 origins[i + c, 2] = offset[2]
         else:
-            for c in range(width):
+            for c in range(c0, c1):
                 x = xs[c]
                 origins[i + c, 0] = x * ux + yx + offset[0]
                 origins[i + c, 1] = x * uy + yy + offset[1]
@@ -107,7 +112,141 @@ def centre_rays(perspective, basis, window, near, width, height, offset, row0, r
                 directions[i + c, 0] = -basis[2, 0]
                 directions[i + c, 1] = -basis[2, 1]
                 directions[i + c, 2] = -basis[2, 2]
-        i += width
+        i += c1
+
+
+@inline
+def _may_hit(ox, oy, oz, dx, dy, dz, bounds):
+    """Whether the half-line ``o + t d``, ``t >= 0``, meets one of the boxes and spheres of ``bounds``.
+
+    ``bounds`` rows are ``lo (3), hi (3), centre (3), radius``: a box and a
+    sphere around the same triangles; a ray that misses either misses them.
+    """
+    dd = dx * dx + dy * dy + dz * dz
+    for j in range(bounds.shape[0]):
+        cx, cy, cz = bounds[j, 6] - ox, bounds[j, 7] - oy, bounds[j, 8] - oz
+        cc = cx * cx + cy * cy + cz * cz
+        cd = cx * dx + cy * dy + cz * dz
+        rr = bounds[j, 9] * bounds[j, 9]
+        # From outside the sphere, the nearest point of the half-line is either
+        # its origin (when the centre is behind) or the foot of the perpendicular.
+        if cc > rr and (cd <= 0.0 or cc - cd * cd / dd > rr):
+            continue
+        # The slab test; t0 <= t1 at the end is a non-empty overlap with t >= 0.
+        t0, t1 = 0.0, np.inf
+        for a in range(3):
+            o = ox if a == 0 else (oy if a == 1 else oz)
+            d = dx if a == 0 else (dy if a == 1 else dz)
+            lo, hi = bounds[j, a], bounds[j, 3 + a]
+            if d == 0.0:
+                if o < lo or o > hi:
+                    t0 = np.inf
+            else:
+                ta, tb = (lo - o) / d, (hi - o) / d
+                t0 = max(t0, min(ta, tb))
+                t1 = min(t1, max(ta, tb))
+        if t0 <= t1:
+            return True
+    return False
+
+
+@jit
+def _plane_misses(perspective, basis, near, offset, y, bounds, j):
+    """Signed distance, over the radius, from sphere ``j`` to the plane of the rays at window height ``y``.
+
+    A perspective row's rays lie in the plane through the COP spanned by ``u``
+    and ``y v - near w``, whose normal is ``near v + y w``; an orthographic row's
+    in the plane ``(p - eye) . v = y``. Greater than 1 or less than -1: the plane
+    misses the sphere, on that side.
+    """
+    cx, cy, cz = bounds[j, 6] - offset[0], bounds[j, 7] - offset[1], bounds[j, 8] - offset[2]
+    cv = cx * basis[1, 0] + cy * basis[1, 1] + cz * basis[1, 2]
+    if perspective:
+        cw = cx * basis[2, 0] + cy * basis[2, 1] + cz * basis[2, 2]
+        distance = (near * cv + y * cw) / math.sqrt(near * near + y * y)
+    else:
+        distance = cv - y
+    return distance / bounds[j, 9]
+
+
+@jit
+def _row_may_hit(perspective, basis, near, offset, y0, y1, bounds):
+    """Whether a ray at a window height between ``y0`` and ``y1`` can hit one of the spheres of ``bounds``.
+
+    The planes of the heights between are a wedge; a sphere on the same side
+    of both of its planes, and clear of them, is outside it.
+    """
+    for j in range(bounds.shape[0]):
+        a = _plane_misses(perspective, basis, near, offset, y0, bounds, j)
+        b = _plane_misses(perspective, basis, near, offset, y1, bounds, j)
+        if not ((a > 1.0 and b > 1.0) or (a < -1.0 and b < -1.0)):
+            return True
+    return False
+
+
+@jit
+def _scan(
+    perspective, basis, window, near, width, height, offset, row, i, col, stop, step, samples, rows, cols, bounds
+):  # noqa: E501
+    """The first column from ``col`` towards ``stop`` (exclusive) by ``step`` with a sample that may hit; else ``stop``.
+
+    Tests :func:`_ray`'s rays of row ``row`` (band row ``i``) in float64, not
+    normalised (the same lines), with :func:`_may_hit`. One call scans a whole
+    row end: a call per pixel cost several times the test itself.
+    """
+    left, right, bottom, top = window[0], window[1], window[2], window[3]
+    ux, uy, uz = basis[0, 0], basis[0, 1], basis[0, 2]
+    vx, vy, vz = basis[1, 0], basis[1, 1], basis[1, 2]
+    wx, wy, wz = basis[2, 0], basis[2, 1], basis[2, 2]
+    while col != stop:
+        for k in range(samples):
+            if samples == 1:
+                y_pos, x_pos = row + 0.5, col + 0.5
+            else:
+                p = (i * width + col) * samples + k
+                y_pos, x_pos = rows[p], cols[p]
+            x = left + (right - left) * (x_pos / width)
+            y = top - (top - bottom) * (y_pos / height)
+            if perspective:
+                ox, oy, oz = offset[0], offset[1], offset[2]
+                dx, dy, dz = x * ux + y * vx - near * wx, x * uy + y * vy - near * wy, x * uz + y * vz - near * wz
+            else:
+                ox, oy, oz = x * ux + y * vx + offset[0], x * uy + y * vy + offset[1], x * uz + y * vz + offset[2]
+                dx, dy, dz = -wx, -wy, -wz
+            if _may_hit(ox, oy, oz, dx, dy, dz, bounds):
+                return col
+        col += step
+    return stop
+
+
+@jit
+def ray_spans(
+    perspective, basis, window, near, width, height, offset, row0, row1, rect, samples, rows, cols, bounds,
+    first, last,
+):  # fmt: skip
+    """Per row of a band, the columns worth shooting: ``first[i] .. last[i] - 1`` for row ``row0 + i``.
+
+    A row outside ``rect = (row0, row1, col0, col1)``, the screen rectangle of
+    the boxes, or whose rays' plane misses every sphere (:func:`_row_may_hit`),
+    gets none. Any other is scanned in from both ends of the rectangle to its
+    first pixel with a sample ray that can hit ``bounds`` (:func:`_may_hit`).
+    The rays of a row lie in one plane (or a thin wedge, jittered), and the
+    bounds are convex, so a row's possible hits are one span, or nearly: the
+    pixels between are shot whether they can hit or not. ``rows``, ``cols``:
+    the band's sample positions when ``samples > 1``.
+    """
+    bottom, top = window[2], window[3]
+    for r in range(row0, row1):
+        i = r - row0
+        a, b = 0, 0
+        # Samples of row r lie at heights r .. r + 1 (its centre, with one).
+        y0 = top - (top - bottom) * ((r + (0.5 if samples == 1 else 0.0)) / height)
+        y1 = top - (top - bottom) * ((r + (0.5 if samples == 1 else 1.0)) / height)
+        if rect[0] <= r < rect[1] and _row_may_hit(perspective, basis, near, offset, y0, y1, bounds):
+            view = (perspective, basis, window, near, width, height, offset, r, i)
+            a = _scan(*view, rect[2], rect[3], 1, samples, rows, cols, bounds)
+            b = _scan(*view, rect[3] - 1, a - 1, -1, samples, rows, cols, bounds) + 1
+        first[i], last[i] = a, b
 
 
 @inline
@@ -340,26 +479,38 @@ def _write_pixel(
 
 @jit
 def film(
-    samples, lanes, point, normal, ambient, diffuse, specular, eye, w, background,
+    samples, lanes, point, normal, ambient, diffuse, specular, eye, w, background, first, last, width,
     color_out, alpha_out, depth_out, normal_out, ambient_out, diffuse_out, specular_out,
 ):  # fmt: skip
     """Box-filter ``samples`` consecutive rays per pixel into float32 pass buffers.
 
     The tail of ``raycaster.render._film_numpy``: means of the three passes over
     all samples (misses count 0), coverage, the nearest depth ``(eye - p) . w``
-    and the normalised sum of the hit normals. Outputs are (count, 3) or (count,).
+    and the normalised sum of the hit normals. Outputs are (count, 3) or (count,),
+    rows of ``width`` pixels; the rays are those of columns ``first[i] ..
+    last[i] - 1`` of each row ``i`` (:func:`ray_spans`), row-major, and the other
+    pixels are misses.
     """
     count = alpha_out.shape[0]
     acc = np.zeros(9)
     k = 0
     m = lanes.shape[0]
+    r = 0
+    base = 0  # pixels with rays in the rows before row r
     for pix in range(count):
         acc[:] = 0.0
         hits = 0
         nx, ny, nz = 0.0, 0.0, 0.0
         depth = np.inf
-        end = (pix + 1) * samples
-        while k < m and lanes[k] < end:
+        # The pixel's (row, column), counted rather than divided out.
+        c = pix - r * width
+        if c == width:
+            base += last[r] - first[r]
+            r += 1
+            c = 0
+        inside = first[r] <= c < last[r]
+        end = (base + c - first[r] + 1) * samples
+        while inside and k < m and lanes[k] < end:
             hits += 1
             for c in range(3):
                 acc[c] += ambient[k, c]
@@ -381,10 +532,13 @@ def film(
 def render_band(
     samples, geom, prim, bu, bv, ng, tfar, origins, directions,
     offsets, corner_normals, flat, material, rho_a, rho_d, rho_s, alpha, power, total_ambient, codes, table,
-    eye, w, background,
+    eye, w, background, first, last, width,
     color_out, alpha_out, depth_out, normal_out, ambient_out, diffuse_out, specular_out,
 ):  # fmt: skip
     """:func:`surface`, :func:`shade` and :func:`film` fused: one call per band of rays.
+
+    The rays are those of the spans ``first``, ``last`` of the band's rows of
+    ``width`` pixels, as in :func:`film`.
 
     For scenes with no curved primitive parts (whose hits must be refined first).
     It runs in passes over the band's hit lanes, with a structure of arrays in
@@ -540,13 +694,22 @@ def render_band(
                 spe[2, k] += ks * (table[j, 11] * rho_s[q, 2])
     # --- film ---
     k = 0
+    r = 0
+    base = 0  # pixels with rays in the rows before row r
     for pix in range(count):
         hits = 0
         a0, a1, a2, d0, d1, d2, s0, s1, s2 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
         n0, n1, n2 = 0.0, 0.0, 0.0
         depth = np.inf
-        end = (pix + 1) * samples
-        while k < m and lane[k] < end:
+        # The pixel's (row, column), counted rather than divided out.
+        c = pix - r * width
+        if c == width:
+            base += last[r] - first[r]
+            r += 1
+            c = 0
+        inside = first[r] <= c < last[r]
+        end = (base + c - first[r] + 1) * samples
+        while inside and k < m and lane[k] < end:
             hits += 1
             q = mat[k]
             a0 += rho_a[q, 0] * total_ambient[0]

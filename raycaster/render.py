@@ -2,7 +2,10 @@
 
 The image is cut into bands of whole rows, rendered on a thread pool (Embree
 releases the GIL while it traces, and so do numpy and the compiled kernels of
-:mod:`raycaster.kernels_numba`). Each band (:func:`_shade_rays`):
+:mod:`raycaster.kernels_numba`). With numba, rays are shot only for the
+pixels that can hit something: per row, the span of columns whose rays meet the
+box and sphere around some object (``kernels_numba.ray_spans``); the others are
+misses, written as such without asking Embree. Each band (:func:`_shade_rays`):
 
 1. camera-relative rays through its samples, computed in float64 as
    :meth:`Camera.generate_rays` does and rounded to the float32 Embree traces;
@@ -50,6 +53,14 @@ from .transform import transform_normals, transform_points
 #: and the working set stays in cache; large enough that numpy's per-call cost
 #: is spread over many rays.
 BAND_PIXELS = 16384
+
+#: With numba, shoot rays only for the pixels that can hit an object's bounds
+#: (``kernels_numba.ray_spans``). The image is the same either way, bit for bit
+#: (tested); the switch is there to measure what the cull saves.
+CULL_TO_BOUNDS = True
+#: Above this many objects, one box and sphere around all of them is tested
+#: instead of one each (each test costs a few ns per culled pixel).
+CULL_MAX_OBJECTS = 16
 
 
 @dataclass
@@ -459,6 +470,11 @@ class _BandContext:
     power: np.ndarray
     total_ambient: np.ndarray
     fused: bool
+    #: The cull (:data:`CULL_TO_BOUNDS`), or None: (K, 10) padded boxes and
+    #: spheres (``kernels_numba._may_hit``), and (4,) int64 ``row0, row1, col0,
+    #: col1``, the screen rectangle of their boxes, outside which nothing is tested.
+    bounds: np.ndarray | None
+    rect: np.ndarray | None
 
 
 def _context(prep: PreparedScene) -> _BandContext:
@@ -478,28 +494,98 @@ def _context(prep: PreparedScene) -> _BandContext:
         total_ambient=_total_ambient(prep),
         # No hit needs refining onto a quadric: surface, shading and film in one pass.
         fused=kern is not None and not prep.any_curved and not prep.accel.empty,
+        **dict(zip(("bounds", "rect"), _cull(prep, cam) if kern is not None else (None, None), strict=True)),
     )
 
 
-def _band_rays(prep: PreparedScene, row0: int, row1: int, samples: int, seed: int, ctx: _BandContext):
-    """Camera-relative float32 rays through the samples of rows ``row0 .. row1 - 1``."""
+def _cull(prep: PreparedScene, cam) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The padded bounds and their screen rectangle for ``ray_spans``; (None, None) for no cull."""
+    if not CULL_TO_BOUNDS:
+        return None, None
+    bounds = prep.accel.bounds[prep.accel.bounds[:, 9] >= 0.0]  # objects with vertices
+    if len(bounds) > CULL_MAX_OBJECTS:
+        lo, hi = bounds[:, :3].min(axis=0), bounds[:, 3:6].max(axis=0)
+        centre = 0.5 * (lo + hi)
+        radius = np.max(np.linalg.norm(bounds[:, 6:9] - centre, axis=1) + bounds[:, 9])
+        bounds = np.concatenate([lo, hi, centre, [radius]])[None, :]
+    bounds = bounds.copy()
+    # Grow each by far more than float32 rays and Embree's rounding can stray:
+    # 1e-5 of the reach from the eye to its far side.
+    eye = cam.eye - prep.origin
+    pad = 1e-5 * (np.linalg.norm(bounds[:, 6:9] - eye, axis=1) + bounds[:, 9])
+    bounds[:, :3] -= pad[:, None]
+    bounds[:, 3:6] += pad[:, None]
+    bounds[:, 9] += pad
+    rects = []  # the boxes' screen rectangles, of those in view
+    for b in bounds:
+        r = cam.pixel_bounds(b[:3] + prep.origin, b[3:6] + prep.origin, prep.width, prep.height)
+        r = (0, prep.height, 0, prep.width) if r is None else r
+        if r[0] < r[1] and r[2] < r[3]:
+            rects.append(r)
+    rects = np.array(rects, np.int64).reshape(-1, 4)
+    rect = [rects[:, 0].min(), rects[:, 1].max(), rects[:, 2].min(), rects[:, 3].max()] if len(rects) else [0] * 4
+    return np.ascontiguousarray(bounds), np.array(rect, np.int64)
+
+
+def _band_rays(
+    prep: PreparedScene,
+    row0: int,
+    row1: int,
+    samples: int,
+    seed: int,
+    ctx: _BandContext,
+    *,
+    cull: bool = True,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """Camera-relative float32 rays through the samples of rows ``row0 .. row1 - 1``.
+
+    Returns
+    -------
+    origins, directions : (n, 3) float32
+        Row-major, each pixel's samples consecutive: with the cull (numba,
+        :data:`CULL_TO_BOUNDS`, and ``cull``), only columns ``first[i] ..
+        last[i] - 1`` of row ``row0 + i``. A pixel's rays do not depend on that:
+        the jitter is drawn for whole rows (:func:`pixel_samples`).
+    first, last : (row1 - row0,) int64, or None on the numpy path (every column)
+    """
     cam = prep.scene.camera
     width, height = prep.width, prep.height
     if ctx.kern is None:
         rows, cols = pixel_samples(row0, row1, width, samples, seed)
         origins, directions = cam.generate_rays(rows, cols, width, height, relative=True)
         origins += ctx.offset
-        return origins.astype(np.float32), directions.astype(np.float32)
-    n = (row1 - row0) * width * samples
+        return origins.astype(np.float32), directions.astype(np.float32), None, None
+    view = (ctx.perspective, ctx.basis, ctx.window, ctx.near, width, height, ctx.offset)
+    rows = cols = np.empty(0)
+    if samples > 1:
+        rows, cols = pixel_samples(row0, row1, width, samples, seed)
+    first = np.zeros(row1 - row0, np.int64)
+    last = np.full(row1 - row0, width, np.int64)
+    if cull and ctx.bounds is not None:
+        ctx.kern.ray_spans(*view, row0, row1, ctx.rect, samples, rows, cols, ctx.bounds, first, last)
+    n = int((last - first).sum()) * samples
     origins = np.empty((n, 3), np.float32)
     directions = np.empty((n, 3), np.float32)
-    view = (ctx.perspective, ctx.basis, ctx.window, ctx.near, width, height, ctx.offset)
     if samples == 1:
-        ctx.kern.centre_rays(*view, row0, row1, origins, directions)
+        ctx.kern.centre_rays(*view, row0, row1, first, last, origins, directions)
     else:
-        rows, cols = pixel_samples(row0, row1, width, samples, seed)
+        if n < rows.shape[0]:
+            keep = np.concatenate([
+                np.arange((i * width + start) * samples, (i * width + stop) * samples)
+                for i, (start, stop) in enumerate(zip(first, last, strict=True))
+            ])  # fmt: skip
+            rows, cols = rows[keep], cols[keep]
         ctx.kern.camera_rays(*view, rows, cols, origins, directions)
-    return origins, directions
+    return origins, directions, first, last
+
+
+def _fill_misses(out: Frame, background: np.ndarray) -> None:
+    """Every pixel of ``out`` a miss, as the film loops write one (0 + background, to the bit)."""
+    out.color[:] = 0.0 + np.asarray(background, np.float64)
+    out.alpha[:] = 0.0
+    out.depth[:] = np.inf
+    for a in (out.normal, out.ambient, out.diffuse, out.specular):
+        a[:] = 0.0
 
 
 def _film_numpy(prep, surf, ambient, diffuse, specular, samples, count, out: Frame) -> None:
@@ -547,13 +633,30 @@ def _render_band(
 ) -> None:
     """Render rows ``row0 .. row1 - 1`` into ``frame`` (or, with ``local``, into all of a band-sized frame)."""
     ctx = ctx or _context(prep)
-    origins, directions = _band_rays(prep, row0, row1, samples, seed, ctx)
     out = _band_views(frame, 0, row1 - row0) if local else _band_views(frame, row0, row1)
-    _shade_rays(prep, ctx, origins, directions, samples, out)
+    origins, directions, first, last = _band_rays(prep, row0, row1, samples, seed, ctx)
+    if origins.shape[0] == 0:  # culled whole
+        _fill_misses(out, prep.scene.image.background)
+        return
+    _shade_rays(prep, ctx, origins, directions, samples, out, spans=None if first is None else (first, last))
 
 
-def _shade_rays(prep: PreparedScene, ctx: _BandContext, origins, directions, samples: int, out: Frame) -> None:
+def _shade_rays(
+    prep: PreparedScene,
+    ctx: _BandContext,
+    origins,
+    directions,
+    samples: int,
+    out: Frame,
+    *,
+    spans: tuple[np.ndarray, np.ndarray] | None = None,
+) -> None:
     """Trace, shade and box-filter float32 rays into the (pixels, ...) passes ``out``.
+
+    With ``spans = (first, last)`` (compiled path only), ``out`` holds rows of
+    ``prep.width`` pixels and the rays are those of columns ``first[i] ..
+    last[i] - 1`` of row ``i``, every other pixel a miss; without, the rays are
+    ``samples`` per pixel of ``out``.
 
     Scenes with curved primitive parts, and every scene without numba, go through
     :func:`trace` and :func:`shade_surface`, the functions :func:`shade_ray`
@@ -562,6 +665,10 @@ def _shade_rays(prep: PreparedScene, ctx: _BandContext, origins, directions, sam
     """
     kern = ctx.kern
     count = out.alpha.shape[0]
+    if spans is None:
+        first, last, width = np.zeros(1, np.int64), np.full(1, count, np.int64), count
+    else:
+        (first, last), width = spans, prep.width
     eye, w, background = ctx.offset, ctx.basis[2], prep.scene.image.background
     if ctx.fused:
         hits = prep.accel.run(origins, directions)
@@ -569,7 +676,7 @@ def _shade_rays(prep: PreparedScene, ctx: _BandContext, origins, directions, sam
             samples, hits["geomID"], hits["primID"], hits["u"], hits["v"], hits["Ng"], hits["tfar"],
             origins, directions, prep.offsets, prep.corner_normals, prep.flat, prep.material,
             prep.rho_a, prep.rho_d, prep.rho_s, prep.alpha, ctx.power, ctx.total_ambient, ctx.codes, ctx.table,
-            eye, w, background,
+            eye, w, background, first, last, width,
             out.color, out.alpha, out.depth, out.normal, out.ambient, out.diffuse, out.specular,
         )  # fmt: skip
         return
@@ -580,6 +687,7 @@ def _shade_rays(prep: PreparedScene, ctx: _BandContext, origins, directions, sam
         return
     kern.film(
         samples, surf.lanes, surf.point, surf.normal, ambient, diffuse, specular, eye, w, background,
+        first, last, width,
         out.color, out.alpha, out.depth, out.normal, out.ambient, out.diffuse, out.specular,
     )  # fmt: skip
 

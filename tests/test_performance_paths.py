@@ -111,12 +111,21 @@ def test_float32_rays_are_the_float64_camera_rays_rounded(name, samples):
     width, height = 333, 97
     prep = raycaster.prepare(scene, width, height)
     ctx = render_module._context(prep)
-    o32, d32 = render_module._band_rays(prep, 3, 90, samples, 7, ctx)
+    o32, d32, _, _ = render_module._band_rays(prep, 3, 90, samples, 7, ctx, cull=False)
     rows, cols = render_module.pixel_samples(3, 90, width, samples, 7)
     o, d = scene.camera.generate_rays(rows, cols, width, height, relative=True)
     assert o32.dtype == d32.dtype == np.float32
     np.testing.assert_array_equal(d32, d.astype(np.float32))
     np.testing.assert_array_equal(o32, o.astype(np.float32))
+    # With the cull, the rays of the pixels kept are the same rays, bit for bit.
+    oc, dc, first, last = render_module._band_rays(prep, 3, 90, samples, 7, ctx)
+    keep = np.concatenate([
+        np.arange((i * width + start) * samples, (i * width + stop) * samples)
+        for i, (start, stop) in enumerate(zip(first, last, strict=True))
+    ])  # fmt: skip
+    assert 0 < keep.size < rows.size  # both scenes have background around their spheres
+    np.testing.assert_array_equal(dc, d32[keep])
+    np.testing.assert_array_equal(oc, o32[keep])
 
 
 @pytest.mark.parametrize("name", ["mesh", "lecture"])
