@@ -510,9 +510,15 @@ def _cull(prep: PreparedScene, cam) -> tuple[np.ndarray | None, np.ndarray | Non
         bounds = np.concatenate([lo, hi, centre, [radius]])[None, :]
     bounds = bounds.copy()
     # Grow each by far more than float32 rays and Embree's rounding can stray:
-    # 1e-5 of the reach from the eye to its far side.
+    # 1e-5 of the reach from the eye to its far side, plus 1e-5 of the size of
+    # the rays' origins (the eye in Embree's frame, far from 0 when the scene is
+    # not recentred, and the window for an orthographic camera), whose float32
+    # rounding moves the whole ray.
     eye = cam.eye - prep.origin
-    pad = 1e-5 * (np.linalg.norm(bounds[:, 6:9] - eye, axis=1) + bounds[:, 9])
+    left, right, bottom, top = cam.window_for(prep.width, prep.height)
+    window = max(abs(left), abs(right)) + max(abs(bottom), abs(top)) if cam.type == "orthographic" else 0.0
+    reach = np.linalg.norm(bounds[:, 6:9] - eye, axis=1) + bounds[:, 9]
+    pad = 1e-5 * (reach + np.linalg.norm(eye) + window)
     bounds[:, :3] -= pad[:, None]
     bounds[:, 3:6] += pad[:, None]
     bounds[:, 9] += pad

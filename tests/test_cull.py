@@ -25,11 +25,17 @@ needs_numba = pytest.mark.skipif(kernels.get() is None, reason="the cull runs on
 PASSES = ("color", "alpha", "depth", "normal", "ambient", "diffuse", "specular")
 
 
-def render_both(monkeypatch, scene, width, height, samples, threads=2):
-    """The frame with the cull, then without it (each from its own prepare)."""
+def render_both(monkeypatch, scene, width, height, samples, threads=2, **prepare):
+    """The frame with the cull, then without it (each from its own ``prepare(**prepare)``)."""
     with_cull = raycaster.render(scene, width, height, samples, threads)
+    if prepare:
+        with_cull = raycaster.render(
+            scene, width, height, samples, threads, prepared=raycaster.prepare(scene, width, height, **prepare)
+        )
     monkeypatch.setattr(render_module, "CULL_TO_BOUNDS", False)
-    without = raycaster.render(scene, width, height, samples, threads)
+    without = raycaster.render(
+        scene, width, height, samples, threads, prepared=raycaster.prepare(scene, width, height, **prepare)
+    )
     monkeypatch.setattr(render_module, "CULL_TO_BOUNDS", True)
     return with_cull, without
 
@@ -96,6 +102,22 @@ BUILT = {
 @pytest.mark.parametrize("name", sorted(BUILT))
 def test_the_cull_changes_no_pixel_of_built_scenes(monkeypatch, name, samples):
     a, b = render_both(monkeypatch, BUILT[name](), 48, 36, samples)
+    assert_same_frame(a, b)
+
+
+@needs_numba
+@pytest.mark.parametrize("camera", ["perspective", "orthographic"])
+def test_the_cull_changes_no_pixel_far_from_the_origin_without_recentring(monkeypatch, camera):
+    """At 1e7, without recentring, float32 ray origins round by up to half a unit: the pad must cover that."""
+    far = np.array([1e7, -3e6, 2e6])
+    cam = (
+        Camera(eye=far + (0, 0, 5), look_at=far, fov_deg=40.0)
+        if camera == "perspective"
+        else Camera(type="orthographic", eye=far + (0, 0, 5), look_at=far, fov_deg=None, window=(-2, 2, -1.5, 1.5))
+    )
+    scene = built([Sphere(center=far, radius=1.0), Box(center=far + (1.5, 0.5, -1), size=(0.5, 0.5, 0.5))], cam)
+    a, b = render_both(monkeypatch, scene, 64, 48, 1, recenter=False)
+    assert (a.alpha > 0).any()
     assert_same_frame(a, b)
 
 
