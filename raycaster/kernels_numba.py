@@ -187,7 +187,7 @@ def _row_may_hit(perspective, basis, near, offset, y0, y1, bounds):
 @jit
 def _scan(
     perspective, basis, window, near, width, height, offset, row, i, col, stop, step, samples, rows, cols, bounds
-):  # noqa: E501
+):
     """The first column from ``col`` towards ``stop`` (exclusive) by ``step`` with a sample that may hit; else ``stop``.
 
     Tests :func:`_ray`'s rays of row ``row`` (band row ``i``) in float64, not

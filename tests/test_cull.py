@@ -110,12 +110,14 @@ def test_the_cull_changes_no_pixel_of_built_scenes(monkeypatch, name, samples):
 def test_the_cull_changes_no_pixel_far_from_the_origin_without_recentring(monkeypatch, camera):
     """At 1e7, without recentring, float32 ray origins round by up to half a unit: the pad must cover that."""
     far = np.array([1e7, -3e6, 2e6])
+    eye = far + np.array([0.0, 0.0, 5.0])
     cam = (
-        Camera(eye=far + (0, 0, 5), look_at=far, fov_deg=40.0)
+        Camera(eye=eye, look_at=far, fov_deg=40.0)
         if camera == "perspective"
-        else Camera(type="orthographic", eye=far + (0, 0, 5), look_at=far, fov_deg=None, window=(-2, 2, -1.5, 1.5))
+        else Camera(type="orthographic", eye=eye, look_at=far, fov_deg=None, window=(-2, 2, -1.5, 1.5))
     )
-    scene = built([Sphere(center=far, radius=1.0), Box(center=far + (1.5, 0.5, -1), size=(0.5, 0.5, 0.5))], cam)
+    box = Box(center=far + np.array([1.5, 0.5, -1.0]), size=(0.5, 0.5, 0.5))
+    scene = built([Sphere(center=far, radius=1.0), box], cam)
     a, b = render_both(monkeypatch, scene, 64, 48, 1, recenter=False)
     assert (a.alpha > 0).any()
     assert_same_frame(a, b)
