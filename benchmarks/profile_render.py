@@ -36,8 +36,13 @@ def band_loop(prep, ctx, bands, frame, clock: dict) -> None:
     samples = 1
     for row0, row1 in bands:
         start = time.perf_counter()
-        origins, directions = render_module._band_rays(prep, row0, row1, samples, 0, ctx)
         out = render_module._band_views(frame, row0, row1)
+        # With the cull, as render does: rays only for the pixels that can hit.
+        origins, directions, first, last = render_module._band_rays(prep, row0, row1, samples, 0, ctx)
+        if origins.shape[0] == 0:
+            render_module._fill_misses(out, prep.scene.image.background)
+            clock["camera rays"] += time.perf_counter() - start
+            continue
         mid = time.perf_counter()
         hits = prep.accel.run(origins, directions)
         end = time.perf_counter()
@@ -45,7 +50,7 @@ def band_loop(prep, ctx, bands, frame, clock: dict) -> None:
             samples, hits["geomID"], hits["primID"], hits["u"], hits["v"], hits["Ng"], hits["tfar"],
             origins, directions, prep.offsets, prep.corner_normals, prep.flat, prep.material,
             prep.rho_a, prep.rho_d, prep.rho_s, prep.alpha, ctx.power, ctx.total_ambient, ctx.codes, ctx.table,
-            ctx.offset, ctx.basis[2], prep.scene.image.background,
+            ctx.offset, ctx.basis[2], prep.scene.image.background, first, last, prep.width,
             out.color, out.alpha, out.depth, out.normal, out.ambient, out.diffuse, out.specular,
         )  # fmt: skip
         done = time.perf_counter()
@@ -79,7 +84,7 @@ def stage_table(side: int, repeats: int) -> tuple:
     for key in columns["fresh frame"]:
         print(f"| {key} | {columns['fresh frame'][key]:.1f} | {columns['reused frame'][key]:.1f} |")
 
-    rays = [render_module._band_rays(prep, r0, r1, 1, 0, ctx) for r0, r1 in bands]
+    rays = [render_module._band_rays(prep, r0, r1, 1, 0, ctx, cull=False)[:2] for r0, r1 in bands]
 
     def bare() -> None:
         for o, d in rays:

@@ -84,7 +84,7 @@ def camera_rays(prep, width: int, height: int):
     """The renderer's own float32 rays, band by band."""
     ctx = render_module._context(prep)
     bands = render_module._bands(width, height, 1)
-    return [render_module._band_rays(prep, r0, r1, 1, 0, ctx) for r0, r1 in bands]
+    return [render_module._band_rays(prep, r0, r1, 1, 0, ctx, cull=False)[:2] for r0, r1 in bands]
 
 
 def bare_embree(prep, bands, threads: int) -> None:
@@ -157,17 +157,24 @@ def throughput(quick: bool) -> dict:
     bands = camera_rays(prep, w, h)
     rays = w * h
     hit = sum(int((prep.accel.run(o, d)["geomID"] >= 0).sum()) for o, d in bands) / rays
-    res = {"size": (w, h), "triangles": prep.triangle_count, "hit": hit, "rays": rays}
+    ctx = render_module._context(prep)
+    shot = sum(len(render_module._band_rays(prep, r0, r1, 1, 0, ctx)[0]) for r0, r1 in render_module._bands(w, h, 1))
+    res = {"size": (w, h), "triangles": prep.triangle_count, "hit": hit, "rays": rays, "shot": shot / rays}
     film = raycaster.render(scene, w, h, 1, 2, prepared=prep)
     for threads in (1, 2):
         # Interleave the three so that a neighbour's load falls on all alike.
-        bare, ours, reuse = [], [], []
+        bare, ours, reuse, nocull = [], [], [], []
         for _ in range(repeats):
             bare.append(median_time(lambda t=threads: bare_embree(prep, bands, t), 1))
             ours.append(median_time(lambda t=threads: raycaster.render(scene, w, h, 1, t, prepared=prep), 1))
             reuse.append(median_time(lambda t=threads: raycaster.render(scene, w, h, 1, t, prepared=prep, out=film), 1))
+            render_module.CULL_TO_BOUNDS = False  # every ray traced, as the bare loop does
+            try:
+                nocull.append(median_time(lambda t=threads: raycaster.render(scene, w, h, 1, t, prepared=prep), 1))
+            finally:
+                render_module.CULL_TO_BOUNDS = True
         res[f"bare{threads}"], res[f"ours{threads}"] = float(np.median(bare)), float(np.median(ours))
-        res[f"reuse{threads}"] = float(np.median(reuse))
+        res[f"reuse{threads}"], res[f"nocull{threads}"] = float(np.median(reuse)), float(np.median(nocull))
     o = np.concatenate([b[0] for b in bands])
     d = np.concatenate([b[1] for b in bands])
     res["open3d"] = open3d_peer(mesh, np.hstack([o, d]).astype(np.float32), repeats)
@@ -326,12 +333,15 @@ def main(argv: list[str] | None = None) -> None:
     t = throughput(quick)
     w, h = t["size"]
     rays = t["rays"]
-    print(f"## Throughput: {w}x{h}, icosphere of {t['triangles']:,} triangles, {t['hit']:.0%} of pixels hit\n")
+    print(f"## Throughput: {w}x{h}, icosphere of {t['triangles']:,} triangles, {t['hit']:.1%} of pixels hit\n")
+    print(f"The render shoots rays for {t['shot']:.1%} of the pixels (the cull); the bare loop traces them all.")
+    print("Mrays/s are pixels per second for every row.\n")
     print("| what | threads | seconds | Mrays/s |")
     print("| --- | ---: | ---: | ---: |")
     ours = (
         ("raycaster render, all passes", "ours"),
         ("raycaster render, all passes, into a reused frame (`out=`)", "reuse"),
+        ("raycaster render, all passes, cull off (every ray traced)", "nocull"),
     )
     for label, key in (("bare embreex `run(output=1)`", "bare"), *ours):
         for threads in (1, 2):
@@ -350,7 +360,7 @@ def main(argv: list[str] | None = None) -> None:
         print(f"| Mitsuba 3 `scalar_rgb` `direct`, 1 spp | 2 | {mi[2]:.3f} | {mrays(rays, mi[2])} (Mpix/s) |")
     print("\n| ratio | value | target |")
     print("| --- | ---: | --- |")
-    renders = (("render", "ours"), ("render into a reused frame", "reuse"))
+    renders = (("render", "ours"), ("render into a reused frame", "reuse"), ("render, cull off", "nocull"))
     for label, key in renders:
         for threads in (1, 2):
             print(f"| {label} / bare embreex, {threads} thread{'s' * (threads > 1)} | "
