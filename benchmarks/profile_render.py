@@ -9,8 +9,9 @@ no curved parts (the fused path) with a clock around each call: camera rays
 with ``output=1``) and the fused surface-shading-film loop
 (``kernels_numba.render_band``), into a fresh frame (what ``render`` does) and
 into a reused one (``render(out=...)``). Then the bare embreex loop on the same
-rays, and whole ``render`` calls, for comparison. docs/performance.md quotes
-its output.
+rays, and whole ``render`` calls, for comparison. Then what the cull saves on
+the project's scenes (rays shot; time with ``render.CULL_TO_BOUNDS`` on and
+off). docs/performance.md quotes its output.
 """
 
 from __future__ import annotations
@@ -127,12 +128,43 @@ def pyinstrument_profile(scene, prep) -> None:
     print("```")
 
 
+def cull_table(width: int, height: int, repeats: int) -> None:
+    """What the cull saves on the project's own scenes: rays shot, and render time with it on and off."""
+    print(f"\n## The cull on the project scenes, {width}x{height}, 1 thread, reused frame (median of {repeats})\n")
+    print("| scene | pixels hit | pixels shot | ms, cull on | ms, cull off |")
+    print("| --- | ---: | ---: | ---: | ---: |")
+    for name in ("lecture", "mesh", "primitives", "room"):
+        scene = raycaster.load_scene(ROOT / "scenes" / f"{name}.toml")
+        prep = raycaster.prepare(scene, width, height)
+        frame = raycaster.render(scene, width, height, 1, 1, prepared=prep)
+        ctx = render_module._context(prep)
+        shot = sum(
+            len(render_module._band_rays(prep, r0, r1, 1, 0, ctx)[0])
+            for r0, r1 in render_module._bands(width, height, 1)
+        )
+        times = {}
+        for cull in (True, False):
+            render_module.CULL_TO_BOUNDS = cull
+            try:
+                runs = []
+                for _ in range(repeats):
+                    start = time.perf_counter()
+                    raycaster.render(scene, width, height, 1, 1, prepared=prep, out=frame)
+                    runs.append(time.perf_counter() - start)
+            finally:
+                render_module.CULL_TO_BOUNDS = True
+            times[cull] = float(np.median(runs)) * 1e3
+        hit, shot = (frame.alpha > 0).mean(), shot / (width * height)
+        print(f"| {name} | {hit:.1%} | {shot:.1%} | {times[True]:.0f} | {times[False]:.0f} |")
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="512 x 512 and fewer repeats")
     args = parser.parse_args(argv)
     side, repeats = (512, 3) if args.quick else (1024, 9)
     scene, prep = stage_table(side, repeats)
+    cull_table(*((320, 240, 3) if args.quick else (1024, 768, 5)))
     pyinstrument_profile(scene, prep)
 
 

@@ -788,7 +788,7 @@ def render(
         A frame of this size to render into (every pixel of every pass is
         overwritten, the metadata replaced), e.g. a previous render's. Repeated
         renders (an animation, a parameter sweep) then reuse its memory instead
-        of page-faulting 68 bytes per pixel afresh: about 11 ms per Mpix on the
+        of page-faulting 68 bytes per pixel afresh: about 8-12 ms per Mpix on the
         benchmark machine (``docs/performance.md``). Its passes must be C-contiguous float32.
 
     Returns

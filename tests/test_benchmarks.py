@@ -123,3 +123,8 @@ def test_profile_render_quick_prints_its_stage_table(tmp_path):
     for stage in ("camera rays", "Embree run(output=1)", "fused kernel (surface, shading, film)", "total"):
         assert all(value(c) > 0 for c in rows[stage]), stage
     assert value(rows["bare embreex `run(output=1)`, same rays and bands"][0]) > 0
+    # The cull's table: every project scene, shooting at least the pixels that hit.
+    for scene in ("lecture", "mesh", "primitives", "room"):
+        hit, shot, on, off = (value(c) for c in rows[scene])
+        assert 0 < hit <= shot <= 100, scene
+        assert on > 0 and off > 0, scene
