@@ -503,13 +503,13 @@ def film(
         nx, ny, nz = 0.0, 0.0, 0.0
         depth = np.inf
         # The pixel's (row, column), counted rather than divided out.
-        c = pix - r * width
-        if c == width:
+        col = pix - r * width
+        if col == width:
             base += last[r] - first[r]
             r += 1
-            c = 0
-        inside = first[r] <= c < last[r]
-        end = (base + c - first[r] + 1) * samples
+            col = 0
+        inside = first[r] <= col < last[r]
+        end = (base + col - first[r] + 1) * samples
         while inside and k < m and lanes[k] < end:
             hits += 1
             for c in range(3):
@@ -701,14 +701,14 @@ def render_band(
         a0, a1, a2, d0, d1, d2, s0, s1, s2 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
         n0, n1, n2 = 0.0, 0.0, 0.0
         depth = np.inf
-        # The pixel's (row, column), counted rather than divided out.
-        c = pix - r * width
-        if c == width:
+        # The pixel's (row, column), counted rather than divided out (as in film).
+        col = pix - r * width
+        if col == width:
             base += last[r] - first[r]
             r += 1
-            c = 0
-        inside = first[r] <= c < last[r]
-        end = (base + c - first[r] + 1) * samples
+            col = 0
+        inside = first[r] <= col < last[r]
+        end = (base + col - first[r] + 1) * samples
         while inside and k < m and lane[k] < end:
             hits += 1
             q = mat[k]
