@@ -503,6 +503,8 @@ def _cull(prep: PreparedScene, cam) -> tuple[np.ndarray | None, np.ndarray | Non
     if not CULL_TO_BOUNDS:
         return None, None
     bounds = prep.accel.bounds[prep.accel.bounds[:, 9] >= 0.0]  # objects with vertices
+    if not np.all(np.isfinite(bounds)):
+        return None, None  # the tests would turn a NaN into a miss: do not cull at all
     if len(bounds) > CULL_MAX_OBJECTS:
         lo, hi = bounds[:, :3].min(axis=0), bounds[:, 3:6].max(axis=0)
         centre = 0.5 * (lo + hi)
