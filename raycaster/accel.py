@@ -55,8 +55,9 @@ def _box_and_sphere(vertices: np.ndarray) -> np.ndarray:
     lo = np.array([c.min() for c in cols], np.float64)
     hi = np.array([c.max() for c in cols], np.float64)
     centre = (0.5 * (lo + hi)).astype(np.float32)  # the radius is measured from this very point
-    dx, dy, dz = (c - m for c, m in zip(cols, centre, strict=True))
-    radius = float(np.sqrt(np.max(dx * dx + dy * dy + dz * dz))) * (1.0 + 1e-6)
+    with np.errstate(over="ignore", invalid="ignore"):  # beyond float32: not finite, and then no cull
+        dx, dy, dz = (c - m for c, m in zip(cols, centre, strict=True))
+        radius = float(np.sqrt(np.max(dx * dx + dy * dy + dz * dz))) * (1.0 + 1e-6)
     return np.concatenate([lo, hi, centre, [radius]])
 
 

@@ -171,7 +171,8 @@ class Camera:
             Rows ``row0 .. row1 - 1`` and columns ``col0 .. col1 - 1``, clipped to
             the image (empty, ``row0 >= row1`` or ``col0 >= col1``, when the box is
             out of view). None when no rectangle bounds it: for a perspective
-            camera, when part of the box is not in front of the COP.
+            camera, when part of the box is not in front of the COP; for any,
+            when a corner's projection is not finite.
         """
         corners = np.array([(x, y, z) for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
         u, v, w = self.basis()

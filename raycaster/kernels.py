@@ -14,7 +14,9 @@ kernels do each stage in one loop that keeps a lane's values in registers:
   per lane and light, in float64;
 - ``film``: the box filter of a band's samples into its pixels;
 - ``render_band``: the last three fused into one call per band, for scenes with no
-  curved primitive parts to refine.
+  curved primitive parts to refine;
+- ``ray_spans``: per band row, the span of columns whose rays can meet an
+  object's bounds (the cull, ``raycaster.render.CULL_TO_BOUNDS``).
 
 The loops themselves are in :mod:`raycaster.kernels_numba`.
 

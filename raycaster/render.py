@@ -502,7 +502,9 @@ def _cull(prep: PreparedScene, cam) -> tuple[np.ndarray | None, np.ndarray | Non
     """The padded bounds and their screen rectangle for ``ray_spans``; (None, None) for no cull."""
     if not CULL_TO_BOUNDS:
         return None, None
-    bounds = prep.accel.bounds[prep.accel.bounds[:, 9] >= 0.0]  # objects with vertices
+    # Objects with vertices (radius -1 marks none; a NaN radius, from a vertex
+    # beyond float32's range, is kept so that the check below sees it).
+    bounds = prep.accel.bounds[~(prep.accel.bounds[:, 9] < 0.0)]
     if not np.all(np.isfinite(bounds)):
         return None, None  # the tests would turn a NaN into a miss: do not cull at all
     if len(bounds) > CULL_MAX_OBJECTS:

@@ -27,11 +27,9 @@ PASSES = ("color", "alpha", "depth", "normal", "ambient", "diffuse", "specular")
 
 def render_both(monkeypatch, scene, width, height, samples, threads=2, **prepare):
     """The frame with the cull, then without it (each from its own ``prepare(**prepare)``)."""
-    with_cull = raycaster.render(scene, width, height, samples, threads)
-    if prepare:
-        with_cull = raycaster.render(
-            scene, width, height, samples, threads, prepared=raycaster.prepare(scene, width, height, **prepare)
-        )
+    with_cull = raycaster.render(
+        scene, width, height, samples, threads, prepared=raycaster.prepare(scene, width, height, **prepare)
+    )
     monkeypatch.setattr(render_module, "CULL_TO_BOUNDS", False)
     without = raycaster.render(
         scene, width, height, samples, threads, prepared=raycaster.prepare(scene, width, height, **prepare)
@@ -121,6 +119,30 @@ def test_the_cull_changes_no_pixel_far_from_the_origin_without_recentring(monkey
     a, b = render_both(monkeypatch, scene, 64, 48, 1, recenter=False)
     assert (a.alpha > 0).any()
     assert_same_frame(a, b)
+
+
+@needs_numba
+@pytest.mark.parametrize("far", [1e30, 1e39])
+def test_a_vertex_beyond_float32_does_not_cull_the_object(monkeypatch, far):
+    """A stray triangle at 1e39 is inf in float32: the object's bounds are not finite, so nothing is culled.
+
+    (Found in review: its NaN radius had dropped the whole object, visible
+    triangle included.) At 1e30 the bounds are finite and the cull stays on.
+    """
+    v = np.array([[-1, -1, 0], [1, -1, 0], [0, 1, 0], [far, 0, -10], [far, 1, -10], [far, 0, -11]], float)
+    tris = TriangleSet(
+        vertices=v,
+        faces=np.array([[0, 1, 2], [3, 4, 5]], np.int32),
+        normals=np.tile([0.0, 0.0, 1.0], (6, 1)),
+        part=np.full(2, FLAT, np.int8),
+    )
+    scene = built([])
+    scene.objects = [SceneObject(Mesh(triangles=tris), material="m")]
+    with np.errstate(over="ignore", invalid="ignore"):  # the float32 cast of 1e39 overflows, as it must
+        a, b = render_both(monkeypatch, scene, 48, 36, 1)
+    assert (b.alpha > 0).any()
+    np.testing.assert_array_equal(a.alpha, b.alpha)
+    np.testing.assert_array_equal(a.color, b.color)
 
 
 @needs_numba
