@@ -41,7 +41,7 @@ def band_loop(prep, ctx, bands, frame, clock: dict) -> None:
         # With the cull, as render does: rays only for the pixels that can hit.
         origins, directions, first, last = render_module._band_rays(prep, row0, row1, samples, 0, ctx)
         if origins.shape[0] == 0:
-            render_module._fill_misses(out, prep.scene.image.background)
+            out.fill_misses(prep.scene.image.background)
             clock["camera rays"] += time.perf_counter() - start
             continue
         mid = time.perf_counter()

@@ -91,16 +91,22 @@ class Frame:
 
     @classmethod
     def empty(cls, height: int, width: int, background: np.ndarray) -> Frame:
-        """A frame filled as if nothing were hit."""
-        return cls(
-            color=np.broadcast_to(np.asarray(background, np.float32), (height, width, 3)).copy(),
-            alpha=np.zeros((height, width), np.float32),
-            depth=np.full((height, width), np.inf, np.float32),
-            normal=np.zeros((height, width, 3), np.float32),
-            ambient=np.zeros((height, width, 3), np.float32),
-            diffuse=np.zeros((height, width, 3), np.float32),
-            specular=np.zeros((height, width, 3), np.float32),
-        )
+        """A frame filled as if nothing were hit (:meth:`fill_misses`)."""
+        frame = cls.allocate(height, width)
+        frame.fill_misses(background)
+        return frame
+
+    def fill_misses(self, background: np.ndarray) -> None:
+        """Write every pixel, in place, as a miss: what the film loops write for a pixel with no hit.
+
+        The colour is ``0 + background``, as the loops sum it (so a background of
+        -0.0 gives 0.0, to the bit); coverage and every pass 0, depth inf.
+        """
+        self.color[:] = 0.0 + np.asarray(background, np.float64)
+        self.alpha[:] = 0.0
+        self.depth[:] = np.inf
+        for a in (self.normal, self.ambient, self.diffuse, self.specular):
+            a[:] = 0.0
 
     @classmethod
     def allocate(cls, height: int, width: int) -> Frame:

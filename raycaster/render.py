@@ -589,15 +589,6 @@ def _band_rays(
     return origins, directions, first, last
 
 
-def _fill_misses(out: Frame, background: np.ndarray) -> None:
-    """Every pixel of ``out`` a miss, as the film loops write one (0 + background, to the bit)."""
-    out.color[:] = 0.0 + np.asarray(background, np.float64)
-    out.alpha[:] = 0.0
-    out.depth[:] = np.inf
-    for a in (out.normal, out.ambient, out.diffuse, out.specular):
-        a[:] = 0.0
-
-
 def _film_numpy(prep, surf, ambient, diffuse, specular, samples, count, out: Frame) -> None:
     """Box-filter a band's samples into its pixels: what ``kernels_numba.film`` does in one loop."""
     n_rays = count * samples
@@ -646,7 +637,7 @@ def _render_band(
     out = _band_views(frame, 0, row1 - row0) if local else _band_views(frame, row0, row1)
     origins, directions, first, last = _band_rays(prep, row0, row1, samples, seed, ctx)
     if origins.shape[0] == 0:  # culled whole
-        _fill_misses(out, prep.scene.image.background)
+        out.fill_misses(prep.scene.image.background)
         return
     _shade_rays(prep, ctx, origins, directions, samples, out, spans=None if first is None else (first, last))
 
