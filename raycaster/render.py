@@ -481,6 +481,7 @@ def _context(prep: PreparedScene) -> _BandContext:
     cam = prep.scene.camera
     kern = kernels.get()
     codes, table = kernels.pack_lights(prep.lights)
+    bounds, rect = _cull(prep, cam) if kern is not None else (None, None)
     return _BandContext(
         kern=kern,
         perspective=cam.type == "perspective",
@@ -494,7 +495,8 @@ def _context(prep: PreparedScene) -> _BandContext:
         total_ambient=_total_ambient(prep),
         # No hit needs refining onto a quadric: surface, shading and film in one pass.
         fused=kern is not None and not prep.any_curved and not prep.accel.empty,
-        **dict(zip(("bounds", "rect"), _cull(prep, cam) if kern is not None else (None, None), strict=True)),
+        bounds=bounds,
+        rect=rect,
     )
 
 
