@@ -142,18 +142,18 @@ def cull_table(width: int, height: int, repeats: int) -> None:
             len(render_module._band_rays(prep, r0, r1, 1, 0, ctx)[0])
             for r0, r1 in render_module._bands(width, height, 1)
         )
-        times = {}
-        for cull in (True, False):
-            render_module.CULL_TO_BOUNDS = cull
-            try:
-                runs = []
-                for _ in range(repeats):
+        runs = {True: [], False: []}
+        try:
+            # Interleaved, so that a neighbour's load falls on both alike.
+            for _ in range(repeats):
+                for cull in (True, False):
+                    render_module.CULL_TO_BOUNDS = cull
                     start = time.perf_counter()
                     raycaster.render(scene, width, height, 1, 1, prepared=prep, out=frame)
-                    runs.append(time.perf_counter() - start)
-            finally:
-                render_module.CULL_TO_BOUNDS = True
-            times[cull] = float(np.median(runs)) * 1e3
+                    runs[cull].append(time.perf_counter() - start)
+        finally:
+            render_module.CULL_TO_BOUNDS = True
+        times = {cull: float(np.median(r)) * 1e3 for cull, r in runs.items()}
         hit, shot = (frame.alpha > 0).mean(), shot / (width * height)
         print(f"| {name} | {hit:.1%} | {shot:.1%} | {times[True]:.0f} | {times[False]:.0f} |")
 
@@ -164,7 +164,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     side, repeats = (512, 3) if args.quick else (1024, 9)
     scene, prep = stage_table(side, repeats)
-    cull_table(*((320, 240, 3) if args.quick else (1024, 768, 5)))
+    cull_table(*((320, 240, 3) if args.quick else (1024, 768, 9)))
     pyinstrument_profile(scene, prep)
 
 
