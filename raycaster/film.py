@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
+import struct
 import sys
 import tempfile
 from collections.abc import Iterator
@@ -427,6 +428,19 @@ class StreamingEXR(_StreamingImage):
         self.next_row = 0  # the first row not yet given to write_rows
         self._written = 0  # rows handed to OpenEXR; rows _written .. next_row wait in _chunk
         self._chunk: np.ndarray | None = None  # (chunk_rows(width), width, 17) float32, allocated once
+        self._late: dict[str, float] = {}  # float attributes to patch into the header once written
+
+    def set_late_attribute(self, name: str, value: float) -> None:
+        """Give the float header attribute ``name`` its value, known only after the header was written.
+
+        ``metadata`` must hold ``name`` with a float placeholder; the value is
+        written over it, in place, once the file is complete. (An EXR header
+        comes before the pixels and is not compressed, and a float attribute
+        has a fixed size, so this is safe where rewriting the header is not.)
+        """
+        if not isinstance(self.metadata.get(name), float):
+            raise ValueError(f"{name}: needs a float placeholder in the metadata the header was written from")
+        self._late[name] = float(value)
 
     def __enter__(self) -> StreamingEXR:
         import OpenImageIO as oiio
@@ -467,7 +481,22 @@ class StreamingEXR(_StreamingImage):
             ok = self.out.close()
         if exc_type is None and (not ok or self._written != self.height):
             raise OutputError(f"{self.final}: writing failed: {self.out.geterror() or 'incomplete image'}")
+        if exc_type is None:
+            self._patch_late_attributes()
         return False
+
+    def _patch_late_attributes(self) -> None:
+        # An EXR attribute is: name, NUL, type name, NUL, int32 size, value. The
+        # header's names are unique, so name + "float" + size 4 occurs once.
+        with open(self.path, "r+b") as f:
+            header = f.read(1 << 16)
+            for name, value in self._late.items():
+                key = name.encode() + b"\0float\0" + struct.pack("<i", 4)
+                at = header.find(key)
+                if at < 0 or header.find(key, at + 1) >= 0:
+                    raise OutputError(f"{self.final}: cannot set the header attribute {name} (not found once)")
+                f.seek(at + len(key))
+                f.write(struct.pack("<f", value))
 
 
 class StreamingPNG(_StreamingImage):

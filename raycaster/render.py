@@ -950,10 +950,11 @@ def render_to_file(
 
     The file is streamed: bands go to it, in order, as they finish, and at most
     two bands per thread are in flight or waiting, so memory does not grow with
-    the image (``docs/performance.md`` gives the bound). An EXR holds every pass;
-    its header lacks only ``raycaster:render_seconds``, unknown when the header is
-    written. A PNG holds one pass; only the ``depth`` pass, scaled by the depth
-    range of the whole image, is rendered in memory first and written as
+    the image (``docs/performance.md`` gives the bound). An EXR holds every pass
+    and the header :func:`render` gives (``raycaster:render_seconds``, unknown
+    when the header is written, is filled in once the last band is). A PNG
+    holds one pass; only the ``depth`` pass, scaled by the depth range of the
+    whole image, is rendered in memory first and written as
     :func:`raycaster.write_image` does. The file appears atomically and not at
     all on an error or Ctrl-C. An unknown ending or pass, or a missing
     directory, is refused before any work.
@@ -970,6 +971,7 @@ def render_to_file(
     """
     from .film import AtomicOutput, StreamingEXR, StreamingPNG, check_output, write_image
 
+    start = time.perf_counter()
     fmt = check_output(path, pass_name)  # before any work
     if fmt == "png" and pass_name == "depth":
         frame = render(scene, width, height, samples, threads, prepared=prepared, progress=progress, cancel=cancel)
@@ -981,8 +983,9 @@ def render_to_file(
     cancel = cancel or threading.Event()
     ctx = _context(prepared)
     seed = scene.image.seed
+    # The header is written before the first band: the seconds are a placeholder
+    # until the last band is in (StreamingEXR.set_late_attribute).
     metadata = frame_metadata(prepared, samples, threads, 0.0)
-    del metadata["raycaster:render_seconds"]
 
     def work(i: int) -> Frame | None:
         if cancel.is_set():
@@ -1008,6 +1011,8 @@ def render_to_file(
                 progress(bands[i][1], height)
 
         _run_in_order(len(bands), work, finished, threads, cancel, ahead=2 * threads)
+        if fmt == "exr":
+            out.set_late_attribute("raycaster:render_seconds", round(time.perf_counter() - start, 6))
     return final
 
 

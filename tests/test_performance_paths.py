@@ -13,6 +13,7 @@ from __future__ import annotations
 import copy
 import sys
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -181,7 +182,9 @@ def test_streamed_exr_equals_in_memory_exr(tmp_path, threads, name, samples, chu
     monkeypatch.setattr(render_module, "BAND_PIXELS", 300)
     monkeypatch.setattr(sys.modules["raycaster.film"], "CHUNK_ROWS", chunk_rows)
     scene = load(name)
+    began = time.perf_counter()
     streamed = render_module.render_to_file(scene, tmp_path / "s.exr", 100, 37, samples, threads)
+    elapsed = time.perf_counter() - began
     frame = raycaster.render(scene, 100, 37, samples, threads)
     raycaster.write_image(frame, tmp_path / "m.exr")
     a, b = oiio.ImageInput.open(str(streamed)), oiio.ImageInput.open(str(tmp_path / "m.exr"))
@@ -189,9 +192,14 @@ def test_streamed_exr_equals_in_memory_exr(tmp_path, threads, name, samples, chu
         sa, sb = a.spec(), b.spec()
         assert sa.channelnames == sb.channelnames
         assert (sa.format, sa.alpha_channel, sa.z_channel) == (sb.format, sb.alpha_channel, sb.z_channel)
-        # The same header but for what only the in-memory frame knows (and the clock).
-        header = {x.name: x.value for x in sb.extra_attribs if x.name not in ("DateTime", "raycaster:render_seconds")}
-        assert {x.name: x.value for x in sa.extra_attribs if x.name != "DateTime"} == header
+        # The same header but for the clocks. The render's seconds were written
+        # into the streamed header after the pixels: a float between 0 and the
+        # time the call took, and the header still reads whole.
+        clocks = ("DateTime", "raycaster:render_seconds")
+        header = {x.name: x.value for x in sb.extra_attribs if x.name not in clocks}
+        assert {x.name: x.value for x in sa.extra_attribs if x.name not in clocks} == header
+        seconds = sa.getattribute("raycaster:render_seconds")
+        assert isinstance(seconds, float) and 0 < seconds <= elapsed
         assert "worldToCamera" in header and "worldToScreen" in header
         np.testing.assert_array_equal(a.read_image(oiio.FLOAT), b.read_image(oiio.FLOAT))
     finally:
@@ -423,3 +431,13 @@ def test_fused_loop_with_every_light_type_at_once(samples, monkeypatch):
     prep._any_curved = None
     plain = raycaster.render(scene, 72, 54, samples, 2, prepared=prep)
     assert_frames_close(fused, plain)
+
+
+def test_late_attribute_needs_a_float_placeholder(tmp_path):
+    from raycaster.film import StreamingEXR
+
+    stream = StreamingEXR(tmp_path / "x.exr", 4, 4, {"raycaster:samples": 1})
+    with pytest.raises(ValueError, match="raycaster:samples: needs a float placeholder"):
+        stream.set_late_attribute("raycaster:samples", 2.0)
+    with pytest.raises(ValueError, match="raycaster:render_seconds: needs a float placeholder"):
+        stream.set_late_attribute("raycaster:render_seconds", 2.0)
