@@ -128,3 +128,18 @@ def test_profile_render_quick_prints_its_stage_table(tmp_path):
         hit, shot, on, off = (value(c) for c in rows[scene])
         assert 0 < hit <= shot <= 100, scene
         assert on > 0 and off > 0, scene
+
+
+def test_fresh_memory_quick_prints_both_tables(tmp_path):
+    pytest.importorskip("numba")  # it writes memory from two threads at once
+    out = run_script("fresh_memory.py", "--quick", cwd=tmp_path)
+    assert not NON_FINITE.search(out)
+    rows = {r[0]: r[1:] for r in table_rows(out)}
+    for threads in ("1", "2"):
+        new, before, _ = (value(c) for c in rows[threads])
+        assert new > 0 and before > 0, threads
+    for variant in ("reused frame (`out=`)", "fresh frame (as shipped)", "one buffer", "faulted in on 2 threads",
+                    "bands dealt from both halves", "no huge pages"):  # fmt: skip
+        one, two = value(rows[variant][0]), value(rows[variant][1])
+        assert one > 0 and two > 0, variant
+    assert "identical, pass by pass" in out
