@@ -481,7 +481,7 @@ class StreamingEXR(_StreamingImage):
             ok = self.out.close()
         if exc_type is None and (not ok or self._written != self.height):
             raise OutputError(f"{self.final}: writing failed: {self.out.geterror() or 'incomplete image'}")
-        if exc_type is None:
+        if exc_type is None and self._late:
             self._patch_late_attributes()
         return False
 

@@ -32,6 +32,31 @@ def assert_finite(*arrays: np.ndarray) -> None:
         assert not bad.any(), f"{int(bad.sum())} non-finite values"
 
 
+#: Every pass of a :class:`raycaster.Frame`, by attribute name.
+PASSES = ("color", "alpha", "depth", "normal", "ambient", "diffuse", "specular")
+
+
+def assert_valid_frame(frame) -> None:
+    """Fail on NaN in any pass, or on inf in any but depth (where +inf is a miss, by design)."""
+    for name in PASSES:
+        a = getattr(frame, name)
+        assert not np.isnan(a).any(), f"{name}: {int(np.isnan(a).sum())} NaN"
+        ok = np.isfinite(a) | (a == np.inf) if name == "depth" else np.isfinite(a)
+        assert ok.all(), f"{name}: {int((~ok).sum())} non-finite values"
+
+
+def assert_same_frame(a, b) -> None:
+    """Both frames valid (:func:`assert_valid_frame`), then equal to the bit, pass by pass.
+
+    The validity check comes first because ``assert_array_equal`` counts a NaN
+    in both frames as equal: a bug that broke both paths alike would pass.
+    """
+    assert_valid_frame(a)
+    assert_valid_frame(b)
+    for name in PASSES:
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
 #: Examples run by the fuzz tests, per test and outcome; tests add to it and the
 #: terminal summary prints it, so CI's log shows how much was fuzzed.
 FUZZ_COUNTS: dict[str, dict[str, int]] = {}

@@ -14,7 +14,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import SCENES
+from conftest import SCENES, assert_same_frame
 
 import raycaster
 from raycaster import Box, Camera, ImageSettings, Light, Material, Plane, Scene, SceneObject, Sphere, kernels
@@ -22,7 +22,6 @@ from raycaster.shapes import FLAT, Mesh, TriangleSet
 
 render_module = sys.modules["raycaster.render"]
 needs_numba = pytest.mark.skipif(kernels.get() is None, reason="the cull runs on the compiled path only")
-PASSES = ("color", "alpha", "depth", "normal", "ambient", "diffuse", "specular")
 
 
 def render_both(monkeypatch, scene, width, height, samples, threads=2, **prepare):
@@ -36,16 +35,6 @@ def render_both(monkeypatch, scene, width, height, samples, threads=2, **prepare
     )
     monkeypatch.setattr(render_module, "CULL_TO_BOUNDS", True)
     return with_cull, without
-
-
-def assert_same_frame(a, b) -> None:
-    for name in PASSES:
-        x, y = getattr(a, name), getattr(b, name)
-        assert not np.isnan(x).any() and not np.isnan(y).any(), name
-        # depth is inf on a miss; every other pass is finite
-        if name != "depth":
-            assert np.isfinite(x).all(), name
-        np.testing.assert_array_equal(x, y, err_msg=name)
 
 
 def shot_pixels(scene, width, height, samples=1) -> np.ndarray:
@@ -141,8 +130,7 @@ def test_a_vertex_beyond_float32_does_not_cull_the_object(monkeypatch, far):
     with np.errstate(over="ignore", invalid="ignore"):  # the float32 cast of 1e39 overflows, as it must
         a, b = render_both(monkeypatch, scene, 48, 36, 1)
     assert (b.alpha > 0).any()
-    np.testing.assert_array_equal(a.alpha, b.alpha)
-    np.testing.assert_array_equal(a.color, b.color)
+    assert_same_frame(a, b)
 
 
 @needs_numba

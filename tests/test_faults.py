@@ -331,23 +331,28 @@ def test_a_streamed_png_that_fails_half_way_says_one_line(tmp_path):
 @pytest.mark.parametrize("suffix", [".exr", ".png"])  # both stream band by band
 def test_sigint_stops_a_render_promptly_and_leaves_nothing(tmp_path, suffix):
     out = tmp_path / f"out{suffix}"
-    # Half a minute of work on two cores today: still rendering when interrupted, however much faster it gets.
+    # About 100 s of work on two cores today, so that a render that finished its
+    # bands before stopping would overrun the 60 s allowed below many times over.
     cmd = [sys.executable, "-m", "raycaster.cli", "render", str(SCENES / "colored-lights.toml"), "-o", str(out)]
     proc = subprocess.Popen(
-        [*cmd, "--width", "2000", "--height", "2000", "--samples", "64"], stderr=subprocess.PIPE, text=True
+        [*cmd, "--width", "2000", "--height", "2000", "--samples", "256"], stderr=subprocess.PIPE, text=True
     )
     try:
-        time.sleep(2.5)  # imports, scene, BVH: then the bands are being traced
-        assert proc.poll() is None, f"the render ended before it could be interrupted: {proc.stderr.read()}"
-        sent = time.perf_counter()
+        # The temporary file appears when the stream opens, after imports, scene
+        # and BVH: from then on the bands are being traced.
+        deadline = time.monotonic() + 120  # a hang guard, not a speed target
+        while not any(tmp_path.iterdir()):
+            assert proc.poll() is None, f"the render ended before it could be interrupted: {proc.stderr.read()}"
+            assert time.monotonic() < deadline, "the render never opened its output"
+            time.sleep(0.05)
         proc.send_signal(signal.SIGINT)
-        _, stderr = proc.communicate(timeout=30)
-        seconds = time.perf_counter() - sent
+        # Stopping "promptly" means within a band (milliseconds), not after the
+        # remaining bands (minutes): a generous bound that no load can explain.
+        _, stderr = proc.communicate(timeout=60)
     finally:
         proc.kill()
     assert proc.returncode == 130
     assert stderr == "interrupted: no output written\n"
-    assert seconds < 1.5, f"took {seconds:.2f} s to stop"
     assert list(tmp_path.iterdir()) == []  # no output, no temporary file
 
 

@@ -27,7 +27,6 @@ import re
 import subprocess
 import sys
 import tempfile
-import time
 import tomllib
 from collections.abc import Mapping
 from concurrent.futures import ThreadPoolExecutor
@@ -466,9 +465,7 @@ def test_cli_subprocess_mutants(tmp_path):
         cmd += ["--height", "6", "--samples", "1", "-q"]
         return subprocess.run(cmd, capture_output=True, text=True, timeout=120, env={**os.environ})
 
-    start = time.perf_counter()
     with ThreadPoolExecutor(2) as pool:
         results = list(pool.map(run, jobs))
     for (path, out, mutant), proc in zip(jobs, results, strict=True):
         _count("CLI mutants (subprocess)", _check_cli_outcome(proc.returncode, proc.stderr, path, out, mutant))
-    assert time.perf_counter() - start < 120

@@ -17,14 +17,13 @@ import time
 
 import numpy as np
 import pytest
-from conftest import SCENES
+from conftest import PASSES, SCENES, assert_finite, assert_same_frame, assert_valid_frame
 
 import raycaster
 from raycaster import kernels
 
 render_module = sys.modules["raycaster.render"]
 
-PASSES = ("color", "alpha", "depth", "normal", "ambient", "diffuse", "specular")
 #: Scenes that cover every light type, both cameras, curved primitives (refined,
 #: unfused path) and a mesh (fused path).
 SCENE_NAMES = ["lecture", "mesh", "spotlight", "colored-lights", "directional", "orthographic", "spot-penumbra"]
@@ -39,6 +38,8 @@ def load(name: str):
 
 
 def assert_frames_close(a, b, atol=1e-6):
+    assert_valid_frame(a)
+    assert_valid_frame(b)
     for name in PASSES:
         x, y = getattr(a, name), getattr(b, name)
         assert x.shape == y.shape, name
@@ -78,8 +79,7 @@ def test_fused_band_loop_matches_trace_and_shade_surface(name, samples):
     assert not render_module._context(prep).fused
     unfused = raycaster.render(scene, 80, 60, samples, 1, prepared=prep)
     # The same arithmetic in the same order, only in other loops: equal to the bit.
-    for name in PASSES:
-        np.testing.assert_array_equal(getattr(fused, name), getattr(unfused, name), err_msg=name)
+    assert_same_frame(fused, unfused)
 
 
 @needs_numba
@@ -141,6 +141,7 @@ def test_shade_ray_matches_the_rendered_pixel(name):
         hit = raycaster.shade_ray(scene, o, d, prepared=prep)
         if hit.hit:
             checked += 1
+            assert_finite(hit.color, hit.diffuse, frame.color[row, col], frame.diffuse[row, col])
             np.testing.assert_allclose(hit.color, frame.color[row, col], atol=2e-5)
             np.testing.assert_allclose(hit.diffuse, frame.diffuse[row, col], atol=2e-5)
         else:
@@ -152,8 +153,7 @@ def test_threads_do_not_change_a_bit():
     scene = load("mesh")
     one = raycaster.render(scene, 90, 70, 2, threads=1)
     two = raycaster.render(scene, 90, 70, 2, threads=2)
-    for name in PASSES:
-        np.testing.assert_array_equal(getattr(one, name), getattr(two, name))
+    assert_same_frame(one, two)
 
 
 def test_reused_prepared_scene_skips_prepare_and_gives_the_same_frame(monkeypatch):
@@ -166,8 +166,7 @@ def test_reused_prepared_scene_skips_prepare_and_gives_the_same_frame(monkeypatc
 
     monkeypatch.setattr(render_module, "prepare", no_prepare)
     again = raycaster.render(scene, 72, 48, 1, 2, prepared=prep)
-    for name in PASSES:
-        np.testing.assert_array_equal(getattr(first, name), getattr(again, name))
+    assert_same_frame(first, again)
 
 
 @pytest.mark.parametrize(("name", "samples"), [("lecture", 1), ("mesh", 3)])  # unfused and fused bands
@@ -301,8 +300,7 @@ def test_render_into_a_given_frame_reuses_it_and_matches_a_fresh_render(name, nu
         getattr(out, name)[...] = np.nan
     got = raycaster.render(scene, 48, 32, 2, 2, prepared=prep, out=out)
     assert got is out
-    for name in PASSES:
-        np.testing.assert_array_equal(getattr(got, name), getattr(fresh, name), err_msg=name)
+    assert_same_frame(got, fresh)
     assert got.metadata["raycaster:samples"] == 2
 
 
@@ -425,8 +423,7 @@ def test_fused_loop_with_every_light_type_at_once(samples, monkeypatch):
     assert fused.specular.max() > 0 and fused.diffuse.max() > 0
     prep._any_curved = True  # force the unfused compiled kernels on the same triangles
     unfused = raycaster.render(scene, 72, 54, samples, 2, prepared=prep)
-    for name in PASSES:
-        np.testing.assert_array_equal(getattr(fused, name), getattr(unfused, name), err_msg=name)
+    assert_same_frame(fused, unfused)
     monkeypatch.setenv("RAYCASTER_NUMBA", "0")
     prep._any_curved = None
     plain = raycaster.render(scene, 72, 54, samples, 2, prepared=prep)

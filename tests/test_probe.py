@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from _gltf_build import GltfBuilder, quad
-from conftest import SCENES
+from conftest import SCENES, assert_finite, assert_valid_frame
 
 import raycaster
 from raycaster.errors import SceneError
@@ -27,7 +27,9 @@ def run(*args: str) -> subprocess.CompletedProcess:
 @pytest.fixture(scope="module")
 def lecture():
     scene = raycaster.load_scene(LECTURE)
-    return scene, raycaster.prepare(scene, W, H), raycaster.render(scene, W, H, 1, threads=1)
+    frame = raycaster.render(scene, W, H, 1, threads=1)
+    assert_valid_frame(frame)
+    return scene, raycaster.prepare(scene, W, H), frame
 
 
 # The three spheres' centres and silhouettes, a highlight, and the black corner (a miss).
@@ -41,6 +43,7 @@ def test_probe_equals_the_rendered_pixel(lecture, pixel):
     rendered = frame.color[pixel]
     # The renderer traces float32 rays and the probe float64 ones (both through
     # the pixel centre), so they agree to float32 precision of the ray, not bitwise.
+    assert_finite(probe.result.color)
     np.testing.assert_allclose(probe.result.color, rendered, rtol=1e-5, atol=1e-6)
     assert probe.result.hit == bool(frame.alpha[pixel] > 0)
     if probe.result.hit:
@@ -164,10 +167,12 @@ def test_probe_equals_the_rendered_pixel_on_meshes():
     w, h = 64, 48
     prep = raycaster.prepare(scene, w, h)
     frame = raycaster.render(scene, w, h, 1, threads=1, prepared=prep)
+    assert_valid_frame(frame)
     hits = 0
     for row in range(0, h, 5):
         for col in range(0, w, 5):
             probe = probe_pixel(scene, row, col, width=w, height=h, prepared=prep)
+            assert_finite(probe.result.color)
             np.testing.assert_allclose(probe.result.color, frame.color[row, col], rtol=1e-5, atol=1e-6)
             assert probe.result.hit == bool(frame.alpha[row, col] > 0)
             hits += probe.result.hit
@@ -182,9 +187,11 @@ def test_probe_equals_the_rendered_pixel_with_spots_and_several_lights(name):
     w, h = 40, 30
     prep = raycaster.prepare(scene, w, h)
     frame = raycaster.render(scene, w, h, 1, threads=1, prepared=prep)
+    assert_valid_frame(frame)
     for row in range(0, h, 3):
         for col in range(0, w, 3):
             probe = probe_pixel(scene, row, col, width=w, height=h, prepared=prep)
+            assert_finite(probe.result.color)
             assert probe.result.hit == bool(frame.alpha[row, col] > 0)
             np.testing.assert_allclose(probe.result.color, frame.color[row, col], rtol=1e-5, atol=1e-6)
             if probe.result.hit:

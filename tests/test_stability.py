@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import trimesh
 from _helpers_accuracy import accuracy, assert_targets, lit_sphere_scene, translated
-from conftest import SCENES, assert_finite
+from conftest import SCENES, assert_finite, assert_same_frame
 
 import raycaster
 from raycaster import (
@@ -524,5 +524,4 @@ def test_bit_identical_across_threads_and_runs(samples):
     frames = [raycaster.render(scene, 160, 120, samples, threads=t, prepared=prep) for t in (1, 2, 2, 1)]
     frames.append(raycaster.render(scene, 160, 120, samples, threads=2))  # a fresh BVH too
     for other in frames[1:]:
-        for name in ("color", "alpha", "depth", "normal", "ambient", "diffuse", "specular"):
-            np.testing.assert_array_equal(getattr(other, name), getattr(frames[0], name), err_msg=name)
+        assert_same_frame(other, frames[0])
