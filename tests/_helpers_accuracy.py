@@ -15,6 +15,14 @@ P999_MAX = 1e-2
 MISMATCH_MAX = 0.005
 DEPTH_REL_MAX = 1e-4
 
+#: Where the default settings land on the project's scenes (docs/accuracy.md's
+#: table): float32 rounding of the output and of the rays, a few units in the
+#: last place of values near 1 (2^-23 = 1.2e-7). Ten times the largest measured
+#: value of each, so that a regression far inside the targets above still fails.
+FLOAT32_MAE_MAX = 10 * 2.6e-8
+FLOAT32_P999_MAX = 10 * 6.0e-7
+FLOAT32_DEPTH_REL_MAX = 10 * 4.1e-7
+
 
 def accuracy(scene: Scene, width: int, height: int, samples: int = 1, **prepare_options) -> tuple[Accuracy, object]:
     """Render ``scene`` and its analytic reference at the same rays; compare them."""
@@ -31,6 +39,13 @@ def assert_targets(acc: Accuracy, what: str = "") -> None:
     assert acc.p999 < P999_MAX, f"{what}: {acc}"
     assert acc.mismatch <= MISMATCH_MAX, f"{what}: {acc}"
     assert acc.depth_rel < DEPTH_REL_MAX, f"{what}: {acc}"
+
+
+def assert_float32_level(acc: Accuracy, what: str = "") -> None:
+    """The default settings' error: float32 rounding, well inside the targets (:data:`FLOAT32_MAE_MAX`)."""
+    assert acc.mae < FLOAT32_MAE_MAX, f"{what}: {acc}"
+    assert acc.p999 < FLOAT32_P999_MAX, f"{what}: {acc}"
+    assert acc.depth_rel < FLOAT32_DEPTH_REL_MAX, f"{what}: {acc}"
 
 
 def lit_sphere_scene(

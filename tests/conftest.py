@@ -26,7 +26,7 @@ def rng() -> np.random.Generator:
 
 
 def assert_finite(*arrays: np.ndarray) -> None:
-    """Fail on NaN or inf before any comparison (compare() would skip NaN pixels)."""
+    """Fail on NaN or inf before any comparison (OpenImageIO's ImageBufAlgo.compare would skip NaN pixels)."""
     for a in arrays:
         bad = ~np.isfinite(a)
         assert not bad.any(), f"{int(bad.sum())} non-finite values"

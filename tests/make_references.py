@@ -34,6 +34,10 @@ def main(names: list[str]) -> None:
     import raycaster
 
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout
+    # A render from uncommitted code is credited to no commit: say so in the manifest.
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", "raycaster"],
+                           capture_output=True, text=True, cwd=ROOT).stdout.strip()  # fmt: skip
+    commit = commit.strip() + ("-dirty" if dirty else "")
     REFS.mkdir(parents=True, exist_ok=True)
     PREVIEWS.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -45,9 +49,7 @@ def main(names: list[str]) -> None:
         frame = raycaster.render(scene, w, h, threads=1)
         raycaster.write_image(frame, REFS / f"{path.stem}.exr")
         raycaster.write_image(frame, PREVIEWS / f"{path.stem}.png")
-        rows.append(
-            f"| `{path.stem}.exr` | `scenes/{path.name}` | {w}x{h} | {scene.image.samples} | {commit.strip()} |"
-        )
+        rows.append(f"| `{path.stem}.exr` | `scenes/{path.name}` | {w}x{h} | {scene.image.samples} | {commit} |")
         print(f"wrote {REFS / (path.stem + '.exr')} ({w}x{h}); preview {PREVIEWS / (path.stem + '.png')}")
     manifest = REFS / "MANIFEST.md"
     old = manifest.read_text().splitlines() if manifest.exists() else []

@@ -5,6 +5,13 @@ serve as the oracle for whole images. Targets (issue 3, docs/accuracy.md), on
 pixels hit by both renders and more than 2 pixels from an outline: mean absolute
 error < 1e-3, 99.9th percentile < 1e-2, depth relative error < 1e-4; coverage
 mismatches <= 0.5 % of all pixels.
+
+What these comparisons can and cannot catch: the reference shares the shading
+formula (``raycaster.shading.phong_model``) with the renderer on purpose, so
+they test the geometry (hits, normals, depth, coverage, tessellation) and
+everything between a hit and the pixel, not the formula itself. The formula is
+checked against hand-derived values in tests/test_shading.py (every term by
+hand), tests/test_render.py and tests/test_stability.py (analytic images).
 """
 
 from __future__ import annotations
@@ -14,7 +21,7 @@ import math
 
 import numpy as np
 import pytest
-from _helpers_accuracy import accuracy, assert_targets, lit_sphere_scene
+from _helpers_accuracy import accuracy, assert_float32_level, assert_targets, lit_sphere_scene
 from conftest import SCENES
 
 import raycaster
@@ -249,6 +256,7 @@ def test_accuracy_targets(name, width, height):
     scene = raycaster.load_scene(SCENES / name)
     acc, _ = accuracy(scene, width, height)
     assert_targets(acc, name)
+    assert_float32_level(acc, name)
 
 
 @pytest.mark.parametrize("name", ["primitives.toml", "primitives-ortho.toml"])
@@ -257,6 +265,7 @@ def test_accuracy_targets_with_samples(name):
     scene = raycaster.load_scene(SCENES / name)
     acc, _ = accuracy(scene, 240, 180, samples=4)
     assert_targets(acc, f"{name} at 4 spp")
+    assert_float32_level(acc, f"{name} at 4 spp")
 
 
 def test_spot_penumbra_scene_exercises_the_penumbra():
@@ -286,6 +295,12 @@ def test_triangle_count_falls_with_distance_and_targets_hold():
         assert_targets(acc, f"distance {distance}")
         counts.append(prep.triangle_count)
     assert all(a > b for a, b in itertools.pairwise(counts)), counts
+    # A chord of n segments sags r (1 - cos(pi / n)) ~ r pi^2 / (2 n^2), so n goes
+    # as 1 / sqrt(tolerance) and a sphere's triangles (n^2) as 1 / tolerance; the
+    # tolerance in world units grows with distance, so triangles fall as
+    # 1 / distance^2: 15^2 = 225x from 1.6 to 24, less where the near view's
+    # foreshortening and the minimum segment counts flatten it. 20x is that
+    # law with a factor of 10 to spare (45x today).
     assert counts[0] > 20 * counts[-1], counts
 
 
@@ -352,7 +367,11 @@ def test_projected_gap_stays_below_tolerance(tolerance_px):
         # World gap <= object gap x the transform's largest stretch.
         gap_world = _gap_to_surface(obj.shape, p) * max_scale(obj.transform)
         depth = (cam.eye - transform_points(obj.transform, p)) @ w
-        pixel = np.array([cam.pixel_size_at(z, width, height) for z in depth])
+        # One pixel's height at depth z, written out rather than taken from
+        # cam.pixel_size_at, which chose the tessellation: a 45 degree fov over
+        # 240 rows (square pixels, the width being the longer side).
+        assert (cam.type, cam.fov_deg, cam.window) == ("perspective", 45.0, None)
+        pixel = 2 * math.tan(math.radians(45.0) / 2) * depth / height
         assert gap_world.min() > -1e-9, f"{obj.name}: triangles outside the surface"
         assert (gap_world / pixel).max() < tolerance_px, obj.name
         checked += 1
@@ -417,6 +436,9 @@ def test_tessellation_tolerance_is_an_image_setting(tmp_path):
         scene = raycaster.load_scene(path)
         assert scene.image.tessellation_tolerance == tol
         counts[tol] = raycaster.prepare(scene, 320, 240).triangle_count
+    # 20x finer: sqrt(20) = 4.5x the segments round a cylinder or cone, 20x the
+    # triangles of a sphere (see above), the flat parts unchanged; more than 4x
+    # overall is the weakest of those laws (18x today).
     assert counts[0.1] > 4 * counts[2.0], counts
 
 

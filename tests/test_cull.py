@@ -203,5 +203,9 @@ def test_rays_shot_are_those_that_meet_the_bounding_sphere(distance):
     miss_distance = np.linalg.norm(np.cross(eye, d), axis=1).reshape(height, width)
     grown = miss_distance <= 1.0 + 1e-3 * distance
     assert not (shot & ~grown).any(), "a pixel whose ray misses the bounding sphere was shot"
-    # The two sets differ only by the sliver between the mesh and its sphere.
-    assert shot.sum() <= 1.05 * hit.sum()
+    # And no fewer: a row's span runs from its first pixel meeting the sphere to
+    # its last, and the silhouette is convex, so every pixel whose ray meets the
+    # sphere shrunk by the same hair is shot, whether it hits the mesh or not.
+    inner = miss_distance <= 1.0 - 1e-3 * distance
+    assert inner.any()
+    assert not (inner & ~shot).any(), "a pixel whose ray meets the bounding sphere was culled"

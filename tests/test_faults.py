@@ -54,7 +54,8 @@ def test_estimate_counts_the_frame_and_the_bands_in_flight():
     )
     # A row longer than a band is a band: 10 rows of 10**6 rays, two in flight.
     chunk = 10 * 1000 * channels * 4
-    assert resources.estimate_render_bytes(1000, 10, 1000, threads=2, streaming=True) == chunk + 2 * 10**6 * 512
+    in_flight = 2 * 10**6 * resources.BYTES_PER_RAY
+    assert resources.estimate_render_bytes(1000, 10, 1000, threads=2, streaming=True) == chunk + in_flight
 
 
 @pytest.mark.parametrize(
@@ -92,6 +93,10 @@ def test_samples_too_many_for_the_machine_are_refused(monkeypatch):
     monkeypatch.setenv(resources.LIMIT_VARIABLE, "1G")
     with pytest.raises(SceneError) as info:
         render(parse_scene(TINY), 64, 48, 10**7, 1)
+    # One row is already more than a band: 64 x 10**7 = 6.4e8 rays in flight on the
+    # one thread, at 512 bytes each (resources.BYTES_PER_RAY) = 3.2768e11 bytes;
+    # the frame adds 64 x 48 x 136 bytes. In all, 305.2 GiB.
+    assert resources.BYTES_PER_RAY == 512
     assert str(info.value) == (
         "image: 64 x 48 pixels at 10000000 samples per pixel need about 305.2 GiB of memory, "
         f"more than the 1.0 GiB of the {resources.LIMIT_VARIABLE} setting; lower the width, height or samples"

@@ -943,7 +943,9 @@ def test_project_gltf_scene():
     assert [light.type for light in scene.lights] == ["spot", "point", "directional"]
     assert [o.name for o in scene.objects] == ["Floor", "RoughBall", "GlossyBall", "GoldBall"]
     gold = scene.objects[3].shape.triangles.materials[0]
-    assert gold.specular.tolist() == [1.0, 0.77, 0.34] and gold.shininess == roughness_to_shininess(0.4)
+    # Roughness 0.4 as a Phong exponent, (2 / r^4 - 2) / 4 (docs/formats.md), by
+    # hand: (2 / 0.0256 - 2) / 4 = (78.125 - 2) / 4.
+    assert gold.specular.tolist() == [1.0, 0.77, 0.34] and gold.shininess == pytest.approx(19.03125, rel=1e-12)
     frame = raycaster.render(scene, 64, 40, threads=1)
     assert np.isfinite(frame.color).all() and frame.alpha.mean() > 0.5
 

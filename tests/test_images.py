@@ -2,13 +2,17 @@
 
 Origin of the references: rendered by ``python tests/make_references.py`` (see
 tests/references/MANIFEST.md for the commit of each), inspected by eye, and for
-the primitive scenes cross-checked against the analytic renderer in
-tests/test_accuracy.py. A failing test never rewrites them: it writes the
+the primitive-only scenes checked against the analytic renderer
+(raycaster.reference) by the last test below. A failing test never rewrites them: it writes the
 render, the reference and their difference to tests/artifacts/images/<scene>/.
 
-Thresholds are idiff's (OIIO's test suite): a pixel fails over 0.004 in any
-channel; at most 0.02% of pixels may fail; none may exceed 0.012. That leaves
-room only for float rounding that differs between numpy builds and CPUs.
+Thresholds, in idiff's terms: a pixel fails over 1e-5 in any channel (about 80
+units in the last place of float32 at 1.0; renders on the reference machine
+differ from the references by at most 8e-7), at most 0.02% of pixels may fail,
+and none may exceed idiff's hardfail 0.012. That leaves room for float rounding
+that differs between numpy builds and CPUs (fused multiply-adds, for one), not
+for a changed picture. Depth, inf on a miss, is compared apart: the same misses,
+and a relative error under 1e-5 elsewhere, with the same 0.02% allowance.
 """
 
 from __future__ import annotations
@@ -31,7 +35,12 @@ CHANNELS = {
     "diffuse": ("diffuse.R", "diffuse.G", "diffuse.B"),
     "specular": ("specular.R", "specular.G", "specular.B"),
     "alpha": ("A",),
+    "normal": ("N.X", "N.Y", "N.Z"),
 }
+#: A channel differing by more than this fails the pixel (see above).
+FAIL = 1e-5
+#: idiff's default: the share of pixels, in percent, that may fail.
+FAIL_PERCENT = 0.02
 SCENE_NAMES = sorted(p.stem for p in SCENES.glob("*.toml"))
 
 
@@ -67,9 +76,55 @@ def test_scene_matches_reference(name):
         if img is None:
             img = getattr(frame, label)
         assert_finite(img, ref)
-        result = compare_arrays(ref, img)
+        result = compare_arrays(ref, img, fail=FAIL, fail_percent=FAIL_PERCENT)
         if not result.passed:
             failures.append(f"{label}: {result.summary()}")
+    ref_z = read_image(ref_path, ("Z",))[..., 0]
+    assert not np.isnan(ref_z).any() and not np.isnan(frame.depth).any()
+    miss = np.isinf(ref_z)
+    assert (ref_z[miss] == np.inf).all() and (ref_z[~miss] > 0).all()  # +inf only, and only on a miss
+    with np.errstate(invalid="ignore"):  # inf - inf where both miss; masked out below
+        rel = np.abs(frame.depth - ref_z) / ref_z
+    bad = (miss != np.isinf(frame.depth)) | (~miss & ~(rel <= FAIL))
+    if bad.mean() * 100 > FAIL_PERCENT:
+        failures.append(f"depth: {int(bad.sum())} pixels differ (misses, or relative error over {FAIL})")
     if failures:
         folder = save_failure(name, frame, ref_path)
         pytest.fail(f"{name} differs from its reference (artifacts in {folder}):\n" + "\n".join(failures))
+
+
+def _primitives_only(scene) -> bool:
+    from raycaster.shapes import Mesh
+
+    return all(not isinstance(obj.shape, Mesh) for obj in scene.objects)
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
+        n
+        for n in SCENE_NAMES
+        if (REFS / f"{n}.exr").is_file() and _primitives_only(raycaster.load_scene(SCENES / f"{n}.toml"))
+    ],
+)
+def test_reference_of_a_primitive_scene_matches_the_analytic_renderer(name):
+    """The committed references of primitive-only scenes against an independent
+    renderer (raycaster.reference: closed-form intersections in float64, no Embree,
+    no tessellation), with the accuracy targets of tests/test_accuracy.py. A
+    reference regenerated from a broken renderer would fail here, whatever the
+    renderer-against-reference test above says."""
+    from _helpers_accuracy import assert_targets
+
+    from raycaster.reference import compare, render_reference
+
+    scene = raycaster.load_scene(SCENES / f"{name}.toml")
+    w, h = reference_size(scene)
+    path = REFS / f"{name}.exr"
+    passes = {label: read_image(path, chans) for label, chans in CHANNELS.items()}
+    stored = raycaster.Frame(
+        color=passes["beauty"], alpha=passes["alpha"][..., 0], depth=read_image(path, ("Z",))[..., 0],
+        normal=passes["normal"], ambient=passes["ambient"], diffuse=passes["diffuse"], specular=passes["specular"],
+    )  # fmt: skip
+    assert stored.color.shape == (h, w, 3)
+    exact, labels = render_reference(scene, w, h, scene.image.samples)
+    assert_targets(compare(stored, exact, labels), f"{name}.exr")

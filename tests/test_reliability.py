@@ -40,9 +40,8 @@ def _library_files() -> list[Path]:
     return sorted(p for p in PACKAGE.glob("*.py") if p.name != "cli.py")
 
 
-@pytest.mark.parametrize("path", _library_files(), ids=lambda p: p.name)
-def test_the_library_never_prints_exits_or_runs_data(path):
-    tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
+def _problems(tree: ast.AST) -> list[str]:
+    """Forbidden calls and imports in ``tree``, one line each."""
     problems = []
     for node in ast.walk(tree):
         if isinstance(node, ast.Call):
@@ -56,6 +55,12 @@ def test_the_library_never_prints_exits_or_runs_data(path):
             problems += [f"line {node.lineno}: import {a.name}" for a in node.names if _forbidden(a.name)]
         if isinstance(node, ast.ImportFrom) and node.module and _forbidden(node.module):
             problems.append(f"line {node.lineno}: from {node.module} import ...")
+    return problems
+
+
+@pytest.mark.parametrize("path", _library_files(), ids=lambda p: p.name)
+def test_the_library_never_prints_exits_or_runs_data(path):
+    problems = _problems(ast.parse(path.read_text(encoding="utf-8"), str(path)))
     assert not problems, f"{path.name}: " + "; ".join(problems)
 
 
@@ -63,11 +68,17 @@ def _forbidden(module: str) -> bool:
     return any(module == m or module.startswith(m + ".") for m in FORBIDDEN_MODULES)
 
 
-def test_the_check_finds_what_it_looks_for(tmp_path):
+def test_the_check_finds_what_it_looks_for():
     # The scan above would pass on an empty list of findings for the wrong reason.
-    tree = ast.parse("import sys, pickle\nprint(1)\nsys.exit(2)\neval('1')\n")
-    calls = [n for n in ast.walk(tree) if isinstance(n, ast.Call)]
-    assert len(calls) == 3 and _forbidden("pickle") and not _forbidden("urllib.parse")
+    source = "import sys, pickle\nfrom pickle import loads\nprint(1)\nsys.exit(2)\neval('1')\nlen('ok')\n"
+    assert _problems(ast.parse(source)) == [
+        "line 1: import pickle",
+        "line 2: from pickle import ...",
+        "line 3: print()",
+        "line 4: sys.exit()",
+        "line 5: eval()",
+    ]
+    assert not _forbidden("urllib.parse")
 
 
 @pytest.fixture

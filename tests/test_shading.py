@@ -88,12 +88,19 @@ def test_ambient_light_adds_only_ambient():
 
 
 def test_light_behind_surface_gives_no_highlight():
-    # Light below the plane at (0, 0, -1) on the axis: s.n = -1. Without the gate
-    # r = 2 (-1) n - s = (0, 0, -1) + ... would still be computed; with it phong = 0.
-    light = Light("point", position=(0.5, 0, -1), ambient=(0.1, 0.1, 0.1), diffuse=(1, 1, 1), specular=(1, 1, 1))
-    hit = raycaster.shade_ray(one_plane_scene(light, MATERIAL), (0, 0, 5), (0, 0, -1))
-    assert hit.lights[0]["lambert"] == 0.0
-    assert hit.lights[0]["phong"] == 0.0
+    # The eye at (-2, 0, 1) sees the origin of the plane: n = (0, 0, 1), v = (-2, 0, 1) / sqrt 5.
+    # The light at (10, 0, -1) is just below the plane: s = (10, 0, -1) / sqrt 101, s.n < 0.
+    # The formula alone would still give a highlight: r = 2 n (n.s) - s = (-10, 0, -1) / sqrt 101,
+    # r.v = 19 / sqrt 505 = 0.85 > 0. A light behind the surface must light nothing,
+    # so phong is gated on s.n > 0 (docs/shading.md).
+    light = Light("point", position=(10, 0, -1), ambient=(0.1, 0.1, 0.1), diffuse=(1, 1, 1), specular=(1, 1, 1))
+    hit = raycaster.shade_ray(one_plane_scene(light, MATERIAL), (-2, 0, 1), np.array([2, 0, -1]) / np.sqrt(5))
+    assert hit.hit and np.allclose(hit.point, 0, atol=1e-6)  # Embree hits in float32
+    term = hit.lights[0]
+    assert term["n_dot_s"] == pytest.approx(-1 / np.sqrt(101))
+    assert term["r_dot_v"] == pytest.approx(19 / np.sqrt(505))  # what an ungated formula would raise
+    assert term["lambert"] == 0.0
+    assert term["phong"] == 0.0
     np.testing.assert_allclose(hit.color, hit.ambient, atol=0)
 
 

@@ -132,6 +132,8 @@ def test_rays_through_shared_vertices():
                 slipped += int((~right).sum())
             total += len(origins)
     assert total > 1000
+    # 0.2 %: the measured 1 in 2943 (0.034 %) with six times the room, as a rate
+    # (a different Embree build or CPU may slip at other vertices), not a count.
     assert slipped <= 0.002 * total, f"{slipped} of {total} vertex rays slipped through"
 
 
@@ -320,6 +322,9 @@ def test_highlight_shrinks_monotonically_with_shininess():
     for a, b in itertools.pairwise(speculars):
         assert np.all(b <= a + 1e-7)
     areas = [int((s > 1e-3).sum()) for s in speculars]
+    # The highlight is where (r.v)^alpha > 1e-3, an angle of about sqrt(2 ln(1000) / alpha)
+    # about the mirror direction, so its area goes as 1 / alpha: alpha = 1e-3 lights
+    # (nearly) the whole lit side and alpha = 1e4 a few pixels. 4x is a floor far below that.
     assert all(x >= y for x, y in itertools.pairwise(areas)) and areas[0] > 4 * max(areas[-2], 1), areas
 
 
