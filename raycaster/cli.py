@@ -1,21 +1,45 @@
 """The ``raycaster`` command: parse arguments, call the library, map errors to exit codes.
 
 Exit status: 0 success, 1 a ``diff`` over its thresholds, 2 bad input (scene,
-mesh, output path, arguments), 130 interrupted (Ctrl-C). The library never
-prints or exits; this module alone does.
+mesh, output path, arguments), 128 + the signal's number when stopped by one:
+130 Ctrl-C (SIGINT), 143 SIGTERM, 129 SIGHUP. A stopped render leaves no output
+file, not even a temporary one. The library never prints or exits; this module
+alone does.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
 import sys
+import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 EXIT_OK = 0
 EXIT_DIFFERENT = 1
 EXIT_BAD_INPUT = 2
-EXIT_INTERRUPTED = 130
+EXIT_INTERRUPTED = 128 + signal.SIGINT
+
+#: Signals that stop a render as Ctrl-C does (``timeout``, ``kill``, batch
+#: schedulers, a closed terminal), and what the one line says for each.
+STOP_SIGNALS = {signal.SIGINT: "interrupted", signal.SIGTERM: "terminated"}
+if hasattr(signal, "SIGHUP"):  # not on Windows
+    STOP_SIGNALS[signal.SIGHUP] = "hung up"
+
+
+class _Stopped(KeyboardInterrupt):
+    """Raised in the main thread by SIGTERM or SIGHUP, so that the render unwinds as on Ctrl-C."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _raise_stopped(signum: int, frame: object) -> None:
+    raise _Stopped(signum)
 
 
 class _ArgumentParser(argparse.ArgumentParser):
@@ -131,12 +155,59 @@ class _Progress:
             self.bar.close()
 
 
+@contextlib.contextmanager
+def _signals_cancel(cancel: threading.Event) -> Iterator[list[int]]:
+    """While inside, a stop signal sets ``cancel`` instead of raising where it lands.
+
+    The caller checks ``cancel`` where stopping is safe, and the bands check it
+    too, so the render unwinds from its own loop, where every file is closed and
+    the temporary output removed. An exception raised wherever the signal lands
+    is not safe: inside an output file's set-up it can skip the clean-up; inside
+    OpenImageIO's import its bindings abort the process; trimesh's import catches
+    it and carries on, so the signal is lost. Yields the list the signals
+    received are appended to.
+    """
+    received: list[int] = []
+
+    def handler(signum: int, frame: object) -> None:
+        received.append(signum)
+        cancel.set()
+
+    if threading.current_thread() is not threading.main_thread():
+        yield received
+        return
+    previous = {sig: signal.signal(sig, handler) for sig in STOP_SIGNALS}
+    try:
+        yield received
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+def _too_large(args: argparse.Namespace, exc: Exception) -> Exception:
+    """A render too large for memory, named by where its size came from: the file's keys or the flags."""
+    from .errors import SceneError
+
+    gltf = Path(args.scene).suffix.lower() in (".gltf", ".glb")
+    keys = [
+        f"--{key}" if getattr(args, key) else (f"the glTF camera's {key}" if gltf else f"image.{key}")
+        for key in ("width", "height", "samples")
+    ]
+    return SceneError(f"{args.scene}: {', '.join(keys)}: {exc.detail}")
+
+
 def _render(args: argparse.Namespace) -> int:
-    from .film import output_format
-    from .render import default_threads, render_to_file
+    from .film import check_output, output_format
+    from .render import BAND_PIXELS, prepare, render_settings, render_to_file
+    from .resources import TooLargeError, check_render_memory
 
     scene_path = Path(args.scene)
+    if args.output == "":
+        from .film import OutputError
+
+        raise OutputError("-o: the output path is empty")
     out = Path(args.output) if args.output is not None else Path.cwd() / f"{scene_path.stem}.exr"
+    check_output(out, args.pass_name)  # the extension, the directory, not a directory itself: before any work
     if output_format(out) == "exr" and args.pass_name != "beauty":  # fail before spending time rendering
         from .film import OutputError
 
@@ -145,32 +216,50 @@ def _render(args: argparse.Namespace) -> int:
         from .film import OutputError
 
         raise OutputError(f"--exposure: only for PNG output; {out} stores the linear values, unscaled")
-    if not (out.parent if str(out.parent) else Path(".")).is_dir():
-        from .film import OutputError
+    cancel = threading.Event()
+    progress = None
+    with _signals_cancel(cancel) as received:
 
-        raise OutputError(f"{out}: the output directory {out.parent} does not exist")
-    scene = _load(args)
-    width = args.width or scene.image.width
-    height = args.height or scene.image.height
-    samples = args.samples or scene.image.samples
-    threads = args.threads or default_threads()
-    progress = _Progress(height, args.quiet)
-    start = time.perf_counter()
-    try:
-        # Bands stream into the file as they finish: no whole frame in memory
-        # (but for a PNG of the depth pass, which is scaled over the whole image).
-        render_to_file(
-            scene, out, width, height, samples, threads, progress=progress,
-            exposure=args.exposure or 0.0, pass_name=args.pass_name,
-        )  # fmt: skip
-    finally:
-        progress.close()
+        def stop_if_asked() -> None:
+            if cancel.is_set():
+                raise _Stopped(received[0])
+
+        try:
+            scene = _load(args)
+            stop_if_asked()
+            width, height, samples, threads = render_settings(
+                scene, None, args.width, args.height, args.samples, args.threads
+            )
+            # Bands stream into the file as they finish: no whole frame in memory
+            # (but for a PNG of the depth pass, which is scaled over the whole image).
+            in_memory = output_format(out) == "png" and args.pass_name == "depth"
+            try:
+                check_render_memory(
+                    width, height, samples, threads=threads, band_pixels=BAND_PIXELS, streaming=not in_memory
+                )
+            except TooLargeError as exc:
+                raise _too_large(args, exc) from None
+            start = time.perf_counter()
+            prepared = prepare(scene, width, height)
+            stop_if_asked()
+            progress = _Progress(height, args.quiet)
+            render_to_file(
+                scene, out, width, height, samples, threads, prepared=prepared, progress=progress, cancel=cancel,
+                exposure=args.exposure or 0.0, pass_name=args.pass_name,
+            )  # fmt: skip
+        except KeyboardInterrupt:
+            if received:  # the bands stopped for a signal: say which
+                raise _Stopped(received[0]) from None
+            raise
+        finally:
+            if progress is not None:
+                progress.close()
     seconds = time.perf_counter() - start
     if not args.quiet:
         rays = width * height * samples
         print(
-            f"{out}: {width}x{height}, {samples} spp, {threads} threads, "
-            f"{seconds:.2f} s, {rays / seconds / 1e6:.2f} Mrays/s",
+            f"{out}: {width}x{height}, {samples} spp, {threads} thread{'s' if threads != 1 else ''}, "
+            f"{seconds:.2f} s, {rays / seconds / 1e6:.3g} Mrays/s",
             file=sys.stderr,
         )
     return EXIT_OK
@@ -206,8 +295,10 @@ def _diff(args: argparse.Namespace) -> int:
 
         raise SceneError("--channels: expected channel names such as R,G,B")
     if args.output is not None:
-        from .film import output_format
+        from .film import OutputError, output_format
 
+        if args.output == "":
+            raise OutputError("-o: the output path is empty")
         output_format(args.output)  # a bad extension fails before the comparison
     thresholds = {
         "fail": imagediff.DEFAULT_FAIL if args.fail is None else args.fail,
@@ -234,6 +325,13 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     from .errors import SceneError
 
+    # SIGTERM and SIGHUP would otherwise kill the process where it stands and
+    # leave the temporary output file behind; as exceptions they unwind it.
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in STOP_SIGNALS:
+            if sig != signal.SIGINT:  # Python's own handler already raises KeyboardInterrupt
+                previous[sig] = signal.signal(sig, _raise_stopped)
     try:
         if args.command == "render":
             return _render(args)
@@ -245,9 +343,10 @@ def main(argv: list[str] | None = None) -> int:
     except SceneError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print("interrupted: no output written", file=sys.stderr)
-        return EXIT_INTERRUPTED
+    except KeyboardInterrupt as exc:
+        signum = getattr(exc, "signum", signal.SIGINT)
+        print(f"{STOP_SIGNALS[signum]}: no output written", file=sys.stderr)
+        return 128 + signum
     except MemoryError:
         print("error: out of memory; lower the resolution or samples", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -255,6 +354,9 @@ def main(argv: list[str] | None = None) -> int:
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"error: {where}{exc.strerror or exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return EXIT_OK
 
 

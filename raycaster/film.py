@@ -165,9 +165,12 @@ def output_format(path: str | os.PathLike) -> str:
 def check_output(path: str | os.PathLike, pass_name: str = "beauty") -> str:
     """The format of ``path`` (as :func:`output_format`), once it is known writable in principle.
 
-    Raises :class:`OutputError` for an unknown ending, an unknown ``pass_name``
-    or a directory that does not exist: what can be known before rendering.
+    Raises :class:`OutputError` for an unknown ending, an unknown ``pass_name``,
+    a directory that does not exist, or a path that is a directory: what can be
+    known before rendering.
     """
+    if Path(path).is_dir():
+        raise OutputError(f"{path}: is a directory; give a file name ending in .exr or .png")
     fmt = output_format(path)
     if pass_name not in PASSES:
         raise OutputError(f"--pass: unknown pass {pass_name!r}; use one of {', '.join(PASSES)}")

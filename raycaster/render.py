@@ -838,6 +838,8 @@ def render_settings(scene: Scene, prepared, width, height, samples, threads) -> 
 
     The defaults are the prepared scene's size, else the scene's ``[image]``, and
     all the cores. 0 is not "the default": it is an error, as any value below 1.
+    Threads are capped at the number of bands, the most that can work at once,
+    so that the EXR header and the CLI report the threads a render used.
     """
     if width is None:
         width = prepared.width if prepared else scene.image.width
@@ -850,7 +852,7 @@ def render_settings(scene: Scene, prepared, width, height, samples, threads) -> 
         raise SceneError(f"image: width, height and samples must be at least 1, got {width}, {height}, {samples}")
     if threads < 1:
         raise SceneError(f"threads: must be at least 1, got {threads}")
-    return width, height, samples, threads
+    return width, height, samples, min(threads, _band_count(width, height, samples))
 
 
 def prepared_for(scene: Scene, width: int, height: int, prepared: PreparedScene | None) -> PreparedScene:
@@ -872,10 +874,19 @@ def _check_out(frame: Frame, height: int, width: int) -> None:
             raise ValueError(f"out.{name}: must be a writeable C-contiguous array (the bands write into it in place)")
 
 
+def _band_rows(width: int, samples: int) -> int:
+    return max(1, BAND_PIXELS // (width * samples))
+
+
 def _bands(width: int, height: int, samples: int) -> list[tuple[int, int]]:
     """Whole-row bands of about :data:`BAND_PIXELS` rays, top to bottom."""
-    band_rows = max(1, BAND_PIXELS // (width * samples))
+    band_rows = _band_rows(width, samples)
     return [(r, min(r + band_rows, height)) for r in range(0, height, band_rows)]
+
+
+def _band_count(width: int, height: int, samples: int) -> int:
+    """``len(_bands(...))``, without making the list (sizes are not yet checked)."""
+    return -(-height // _band_rows(width, samples))
 
 
 def _run_in_order(

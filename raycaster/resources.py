@@ -132,11 +132,21 @@ def check_render_memory(
     limit, source = available_memory()
     if limit is not None and need > limit:
         per = "sample" if samples == 1 else "samples"
-        raise SceneError(
-            f"image: {width} x {height} pixels at {samples} {per} per pixel need about "
+        raise TooLargeError(
+            f"{width} x {height} pixels at {samples} {per} per pixel need about "
             f"{format_bytes(need)} of memory, more than the {format_bytes(limit)} of {source}; "
             "lower the width, height or samples"
         )
+
+
+class TooLargeError(SceneError):
+    """A render that would not fit in memory. ``str()`` starts with ``image:``;
+    :attr:`detail` is the rest, for a caller that knows where the size came from
+    (the CLI names the scene file, or its ``--width``/``--height``/``--samples``)."""
+
+    def __init__(self, detail: str) -> None:
+        super().__init__(f"image: {detail}")
+        self.detail = detail
 
 
 def parse_size(text: str) -> int:

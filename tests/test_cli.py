@@ -207,13 +207,13 @@ def test_empty_output_name_is_an_error_not_the_default(tmp_path):
     # and diff silently wrote no difference image.
     proc = run("render", str(LECTURE), "-o", "", "--width", "8", "--height", "4", "-q", cwd=tmp_path)
     assert proc.returncode == 2
-    assert proc.stderr.startswith("error: ") and "unknown output extension" in proc.stderr
+    assert proc.stderr == "error: -o: the output path is empty\n"
     assert len(proc.stderr.strip().splitlines()) == 1
     assert list(tmp_path.iterdir()) == []
     image = tmp_path / "a.exr"
     assert run("render", str(LECTURE), "-o", str(image), "--width", "8", "--height", "4", "-q").returncode == 0
     proc = run("diff", str(image), str(image), "-o", "", cwd=tmp_path)
     assert proc.returncode == 2
-    assert proc.stderr.startswith("error: ") and "unknown output extension" in proc.stderr
+    assert proc.stderr == "error: -o: the output path is empty\n"
     assert len(proc.stderr.strip().splitlines()) == 1
     assert [p.name for p in tmp_path.iterdir()] == ["a.exr"]

@@ -25,7 +25,7 @@ import raycaster
 from raycaster import cli, film, resources
 from raycaster.errors import SceneError
 from raycaster.parser import parse_scene
-from raycaster.render import render, render_to_file
+from raycaster.render import render, render_settings, render_to_file
 
 TINY = {
     "image": {"width": 16, "height": 8},
@@ -113,6 +113,40 @@ def test_a_render_that_fits_the_limit_runs(monkeypatch):
 
 LECTURE = SCENES / "lecture.toml"
 SMALL = ["--width", "32", "--height", "12", "-q"]
+
+
+def test_a_render_too_large_names_where_its_size_came_from(tmp_path, monkeypatch):
+    """From the CLI, the memory refusal names the scene file and the keys, or the flags, that set the size."""
+    monkeypatch.setenv(resources.LIMIT_VARIABLE, "1G")
+    scene = tmp_path / "big.toml"
+    scene.write_text(
+        LECTURE.read_text().replace("width = ", "width = 100000 #", 1).replace("height = ", "height = 100000 #", 1)
+    )
+    # A PNG of the depth pass is rendered in memory (it is scaled over the whole image).
+    proc = run("render", str(scene), "-o", str(tmp_path / "x.png"), "--pass", "depth", "-q")
+    assert proc.returncode == 2
+    line = one_line(proc)
+    assert line.startswith(
+        f"error: {scene}: image.width, image.height, image.samples: 100000 x 100000 pixels at 1 sample"
+    )
+    assert line.endswith(
+        f"more than the 1.0 GiB of the {resources.LIMIT_VARIABLE} setting; lower the width, height or samples"
+    )
+    proc = run("render", str(LECTURE), "-o", str(tmp_path / "x.png"), "--pass", "depth", "--width", "100000",
+               "--height", "100000")  # fmt: skip
+    assert one_line(proc).startswith(f"error: {LECTURE}: --width, --height, image.samples: 100000 x 100000 pixels")
+    assert list(tmp_path.iterdir()) == [scene]
+
+
+def test_threads_are_capped_at_the_bands_and_reported_as_used(tmp_path):
+    # 32 x 12 at 1 spp is one band (16384 rays): one thread can work, whatever is asked.
+    assert render_settings(parse_scene(TINY), None, 32, 12, 1, 100000)[3] == 1
+    frame = render(parse_scene(TINY), 32, 12, 1, 100000)
+    assert frame.metadata["raycaster:threads"] == 1
+    proc = run(
+        "render", str(LECTURE), "-o", str(tmp_path / "x.exr"), "--width", "32", "--height", "12", "--threads", "64"
+    )
+    assert proc.returncode == 0 and ", 1 thread, " in proc.stderr
 
 
 def _drop_root_file_powers() -> None:  # pragma: no cover - runs in the child
@@ -250,11 +284,15 @@ def test_output_directory_under_a_file(tmp_path):
     assert (tmp_path / "notes.txt").read_text() == "keep me"
 
 
-def test_output_path_is_a_directory(tmp_path):
+def test_output_path_is_a_directory(tmp_path, monkeypatch):
     (tmp_path / "out.exr").mkdir()
+    # Refused before any work: nothing is even loaded.
+    monkeypatch.setattr(sys.modules["raycaster.render"], "prepare", lambda *a, **k: pytest.fail("prepare() ran"))
+    for given in (tmp_path / "out.exr", f"{tmp_path}/"):
+        assert cli.main(["render", str(LECTURE), "-o", str(given), *SMALL]) == 2
     proc = run("render", str(LECTURE), "-o", str(tmp_path / "out.exr"), *SMALL)
     assert proc.returncode == 2
-    assert one_line(proc) == f"error: {tmp_path / 'out.exr'}: cannot write: Is a directory"
+    assert one_line(proc) == f"error: {tmp_path / 'out.exr'}: is a directory; give a file name ending in .exr or .png"
     assert [p.name for p in tmp_path.iterdir()] == ["out.exr"] and list((tmp_path / "out.exr").iterdir()) == []
 
 
@@ -333,8 +371,16 @@ def test_a_streamed_png_that_fails_half_way_says_one_line(tmp_path):
 # -- Ctrl-C -----------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize(
+    ("sig", "status", "said"),
+    [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated"), (signal.SIGHUP, 129, "hung up")],
+    ids=["SIGINT", "SIGTERM", "SIGHUP"],
+)
 @pytest.mark.parametrize("suffix", [".exr", ".png"])  # both stream band by band
-def test_sigint_stops_a_render_promptly_and_leaves_nothing(tmp_path, suffix):
+def test_a_signal_stops_a_render_promptly_and_leaves_nothing(tmp_path, suffix, sig, status, said):
+    """Ctrl-C, ``kill`` / ``timeout`` / a batch scheduler (SIGTERM) and a closed
+    terminal (SIGHUP) all stop the render within a band, remove the temporary file
+    and say so in one line, with status 128 + the signal's number."""
     out = tmp_path / f"out{suffix}"
     # About 100 s of work on two cores today, so that a render that finished its
     # bands before stopping would overrun the 60 s allowed below many times over.
@@ -350,14 +396,14 @@ def test_sigint_stops_a_render_promptly_and_leaves_nothing(tmp_path, suffix):
             assert proc.poll() is None, f"the render ended before it could be interrupted: {proc.stderr.read()}"
             assert time.monotonic() < deadline, "the render never opened its output"
             time.sleep(0.05)
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         # Stopping "promptly" means within a band (milliseconds), not after the
         # remaining bands (minutes): a generous bound that no load can explain.
         _, stderr = proc.communicate(timeout=60)
     finally:
         proc.kill()
-    assert proc.returncode == 130
-    assert stderr == "interrupted: no output written\n"
+    assert proc.returncode == status, stderr[-3000:]
+    assert stderr == f"{said}: no output written\n"
     assert list(tmp_path.iterdir()) == []  # no output, no temporary file
 
 
