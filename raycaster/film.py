@@ -125,13 +125,21 @@ class Frame:
         """Rows ``row0 .. row1 - 1`` of every pass, as views (the metadata is shared)."""
         return self.map(lambda a: a[row0:row1])
 
-    def exr_channels(self, out: np.ndarray | None = None) -> tuple[list[str], np.ndarray]:
+    def exr_channels(
+        self, out: np.ndarray | None = None, *, background: np.ndarray | None = None
+    ) -> tuple[list[str], np.ndarray]:
         """Channel names and every pass as one array, in EXR order.
 
         Parameters
         ----------
         out : (H, W, 17) float32 array, optional
             C-contiguous; receives the channels instead of a new array.
+        background : (3,) float, optional
+            The background in :attr:`color`. Given, ``R, G, B`` are the beauty
+            premultiplied by ``A`` over nothing, ``color - (1 - alpha) background``
+            (the sum of the three passes), as OpenEXR's premultiplied alpha means
+            and a compositor expects; the background goes back by compositing
+            over it. Without it, ``color`` as it is (right only for a black one).
 
         Returns
         -------
@@ -151,6 +159,12 @@ class Frame:
             out=out,
             dtype=None if out is not None else np.float32,
         )
+        if background is not None and np.any(background):
+            # In float32, as the beauty was stored: a miss, 0 + float32(background),
+            # then comes to 0 exactly, and a full hit keeps its beauty exactly.
+            bg = np.asarray(background, np.float32).reshape(3)
+            rgb = data[..., :3]
+            rgb -= (np.float32(1) - data[..., 3:4]) * bg
         return names, data
 
 
@@ -247,6 +261,8 @@ def _spec(width: int, height: int, names: list[str], fmt, metadata: dict):
     for key, value in metadata.items():
         if key in ("worldtocamera", "worldtoscreen"):
             spec.attribute(key, oiio.TypeDesc("matrix"), _matrix_attribute(value))
+        elif key == "raycaster:background":
+            spec.attribute(key, oiio.TypeColor, tuple(float(x) for x in value))
         elif isinstance(value, (bool, np.bool_)):
             spec.attribute(key, int(value))
         elif isinstance(value, (int, np.integer)):
@@ -432,6 +448,7 @@ class StreamingEXR(_StreamingImage):
         self._written = 0  # rows handed to OpenEXR; rows _written .. next_row wait in _chunk
         self._chunk: np.ndarray | None = None  # (chunk_rows(width), width, 17) float32, allocated once
         self._late: dict[str, float] = {}  # float attributes to patch into the header once written
+        self._background = metadata.get("raycaster:background")  # see Frame.exr_channels
 
     def set_late_attribute(self, name: str, value: float) -> None:
         """Give the float header attribute ``name`` its value, known only after the header was written.
@@ -465,7 +482,9 @@ class StreamingEXR(_StreamingImage):
             # Copy what fits into the chunk; a full chunk goes to OpenEXR at once.
             start = self.next_row - self._written
             take = min(size - start, band.height - done)
-            band.rows(done, done + take).exr_channels(out=self._chunk[start : start + take])
+            band.rows(done, done + take).exr_channels(
+                out=self._chunk[start : start + take], background=self._background
+            )
             done += take
             self.next_row += take
             if self.next_row - self._written == size:
@@ -629,7 +648,7 @@ def write_image(
     final = Path(path)
     with AtomicOutput(final) as tmp:
         if fmt == "exr":
-            names, data = frame.exr_channels()
+            names, data = frame.exr_channels(background=frame.metadata.get("raycaster:background"))
             spec = _spec(frame.width, frame.height, names, oiio.FLOAT, frame.metadata)
             spec.attribute("compression", "zip")
             _write_buffer(tmp, spec, data, final)

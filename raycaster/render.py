@@ -745,6 +745,9 @@ def frame_metadata(prep: PreparedScene, samples: int, threads: int, seconds: flo
         "raycaster:samples": samples,
         "raycaster:threads": threads,
         "raycaster:camera": scene.camera.type,
+        # What Frame.color holds where nothing was hit; the EXR's R, G, B leave it
+        # out (premultiplied over nothing), and a compositor puts it back from here.
+        "raycaster:background": tuple(float(x) for x in scene.image.background),
         "raycaster:tessellation_tolerance_px": scene.image.tessellation_tolerance,
         "raycaster:triangles": prep.triangle_count,
         "raycaster:render_seconds": round(seconds, 6),
