@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from conftest import SCENES, assert_finite
 
+import raycaster
 from raycaster.imagediff import read_image
 
 LECTURE = SCENES / "lecture.toml"
@@ -49,6 +50,38 @@ def test_render_exr_has_every_channel_and_metadata(tmp_path):
     assert covered.any() and (~covered).any()
     np.testing.assert_allclose(rgb[covered], passes[covered], atol=1e-6)
     assert np.isinf(z[a == 0]).all() and np.isfinite(z[covered]).all()
+
+
+@pytest.mark.parametrize("how", ["streamed by the CLI", "write_image"])
+def test_exr_beauty_is_premultiplied_over_nothing(tmp_path, how):
+    """With a background that is not black, the EXR's R, G, B leave it out: they
+    are the sum of the three passes (premultiplied by A, as OpenEXR means it),
+    and compositing them over the header's raycaster:background gives back the
+    in-memory beauty, Frame.color, which the PNG shows."""
+    import OpenImageIO as oiio
+
+    scene_path = SCENES / "primitives.toml"
+    scene = raycaster.load_scene(scene_path)
+    assert np.all(scene.image.background > 0)
+    out = tmp_path / "p.exr"
+    frame = raycaster.render(scene, 80, 60, 4, threads=1)  # 4 spp: fractional coverage on the outlines
+    if how == "write_image":
+        raycaster.write_image(frame, out)
+    else:
+        proc = run("render", str(scene_path), "-o", str(out), "--width", "80", "--height", "60", "--samples", "4")
+        assert proc.returncode == 0, proc.stderr
+    rgb, a = read_image(out, ("R", "G", "B")), read_image(out, ("A",))
+    passes = sum(read_image(out, tuple(f"{p}.{c}" for c in "RGB")) for p in ("ambient", "diffuse", "specular"))
+    assert_finite(rgb, a, passes)
+    edge = (a > 0) & (a < 1)
+    assert edge.any() and (a == 0).any()
+    np.testing.assert_allclose(rgb, passes, atol=1e-6)
+    assert (rgb[a[..., 0] == 0] == 0).all()  # nothing there: exactly 0, not the background
+    inp = oiio.ImageInput.open(str(out))
+    bg = np.asarray(inp.spec().getattribute("raycaster:background"), np.float32)
+    inp.close()
+    np.testing.assert_allclose(bg, scene.image.background, rtol=1e-7)
+    np.testing.assert_allclose(rgb + (1 - a) * bg, frame.color, atol=2e-7)
 
 
 def srgb_encode(x):

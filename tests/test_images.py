@@ -70,9 +70,13 @@ def test_scene_matches_reference(name):
     frame = raycaster.render(scene, w, h, threads=2)
     ref_path = REFS / f"{name}.exr"
     failures = []
+    # The EXR's R, G, B are the beauty over nothing (premultiplied, no background:
+    # docs/formats.md); Frame.color has the background where coverage is short.
+    bg = np.asarray(scene.image.background, np.float32)
+    over_nothing = frame.color - (np.float32(1) - frame.alpha[..., None]) * bg
     for label, chans in CHANNELS.items():
         ref = read_image(ref_path, chans)
-        img = {"beauty": frame.color, "alpha": frame.alpha[..., None]}.get(label)
+        img = {"beauty": over_nothing, "alpha": frame.alpha[..., None]}.get(label)
         if img is None:
             img = getattr(frame, label)
         assert_finite(img, ref)
@@ -121,8 +125,12 @@ def test_reference_of_a_primitive_scene_matches_the_analytic_renderer(name):
     w, h = reference_size(scene)
     path = REFS / f"{name}.exr"
     passes = {label: read_image(path, chans) for label, chans in CHANNELS.items()}
+    # The analytic frame's colour has the background; put it back under the stored
+    # R, G, B (premultiplied over nothing), as a compositor would.
+    bg = np.asarray(scene.image.background, np.float32)
+    color = passes["beauty"] + (np.float32(1) - passes["alpha"]) * bg
     stored = raycaster.Frame(
-        color=passes["beauty"], alpha=passes["alpha"][..., 0], depth=read_image(path, ("Z",))[..., 0],
+        color=color, alpha=passes["alpha"][..., 0], depth=read_image(path, ("Z",))[..., 0],
         normal=passes["normal"], ambient=passes["ambient"], diffuse=passes["diffuse"], specular=passes["specular"],
     )  # fmt: skip
     assert stored.color.shape == (h, w, 3)
