@@ -41,10 +41,15 @@ class DiffResult:
     n_pixels : int
     nan_a, inf_a, nan_b, inf_b : int
         Non-finite values in each image.
+    inf_matched : int
+        Infinities equal in both images at the same place (the depth ``Z`` of a
+        pixel nothing covers is ``+inf``): counted in ``inf_a`` and ``inf_b``,
+        but equal values, so they fail nothing.
     flip_mean : float
         Mean FLIP error of the colour channels (0 identical, 1 most different).
     passed : bool
-        Within the thresholds and free of NaN and inf.
+        Within the thresholds, free of NaN, and with no infinity the other image
+        does not share.
     """
 
     rmse: float
@@ -58,6 +63,7 @@ class DiffResult:
     inf_a: int
     nan_b: int
     inf_b: int
+    inf_matched: int
     flip_mean: float
     fail: float
     fail_percent: float
@@ -75,7 +81,8 @@ class DiffResult:
             f"max error {self.max_error:.6g} at (row {self.max_pixel[0]}, col {self.max_pixel[1]})",
             f"{self.n_fail} pixels ({self.fail_fraction_percent:.3f}%) over {self.fail:g}"
             f" (allowed {self.fail_percent:g}%, hard limit {self.hard_fail:g})",
-            f"NaN/inf: A {self.nan_a}/{self.inf_a}, B {self.nan_b}/{self.inf_b}",
+            f"NaN/inf: A {self.nan_a}/{self.inf_a}, B {self.nan_b}/{self.inf_b}"
+            + (f" ({self.inf_matched} equal infinities in both)" if self.inf_matched else ""),
             f"FLIP mean {self.flip_mean:.6g}",
             "PASS" if self.passed else "FAILURE",
         ]
@@ -121,8 +128,10 @@ def compare_arrays(
     if a.shape != b.shape:
         raise ValueError(f"images differ in shape: {a.shape} vs {b.shape}")
     counts = [int(np.isnan(a).sum()), int(np.isinf(a).sum()), int(np.isnan(b).sum()), int(np.isinf(b).sum())]
-    # compare() would skip NaN and propagate inf: compare the finite parts, and
-    # let the counts above fail the result.
+    matched = int((np.isinf(a) & (a == b)).sum())
+    # compare() would skip NaN and propagate inf: compare the finite parts (an
+    # infinity shared by both becomes 0 in both, a difference of 0), and let the
+    # counts above fail the result: any NaN, any infinity not shared.
     fa = np.nan_to_num(a, nan=0.0, posinf=0.0, neginf=0.0)
     fb = np.nan_to_num(b, nan=0.0, posinf=0.0, neginf=0.0)
     ba, bb = _buffer(fa), _buffer(fb)
@@ -137,7 +146,12 @@ def compare_arrays(
     psnr = float(res.PSNR)
     if res.rms_error == 0:
         psnr = math.inf
-    passed = sum(counts) == 0 and res.maxerror <= hard_fail and 100.0 * res.nfail / max(n_pixels, 1) <= fail_percent
+    unshared = counts[1] + counts[3] - 2 * matched
+    passed = (
+        counts[0] + counts[2] + unshared == 0
+        and res.maxerror <= hard_fail
+        and 100.0 * res.nfail / max(n_pixels, 1) <= fail_percent
+    )
     return DiffResult(
         rmse=float(res.rms_error),
         mean_error=float(res.meanerror),
@@ -150,6 +164,7 @@ def compare_arrays(
         inf_a=counts[1],
         nan_b=counts[2],
         inf_b=counts[3],
+        inf_matched=matched,
         flip_mean=flip_mean,
         fail=fail,
         fail_percent=fail_percent,

@@ -84,6 +84,25 @@ def test_nan_and_inf_fail_and_are_counted(tmp_path, base):
     assert "NaN/inf: A 0/0, B 1/1" in proc.stdout
 
 
+def test_an_infinity_in_both_at_the_same_place_is_equal(tmp_path, base):
+    # A render's Z is +inf wherever nothing is hit: a file compared with itself must pass.
+    layers = np.concatenate([base, base[..., :1]], axis=-1)
+    layers[:3, :, 3] = np.inf
+    a = write_exr(tmp_path / "a.exr", layers, ("R", "G", "B", "Z"))
+    proc = run(str(a), str(a), "--channels", "Z")
+    assert proc.returncode == 0, proc.stdout
+    assert (
+        f"NaN/inf: A 0/{3 * base.shape[1]}, B 0/{3 * base.shape[1]} ({3 * base.shape[1]} equal infinities in both)"
+        in proc.stdout
+    )
+    # Not shared (inf against a number, or +inf against -inf): a failure.
+    for other in (1.0, -np.inf):
+        changed = layers.copy()
+        changed[0, 0, 3] = other
+        b = write_exr(tmp_path / "b.exr", changed, ("R", "G", "B", "Z"))
+        assert run(str(a), str(b), "--channels", "Z").returncode == 1, other
+
+
 def test_output_is_the_absolute_difference(tmp_path, base):
     b = base.copy()
     b[5, 6] -= [0.25, 0.5, 0.0625]
