@@ -203,8 +203,8 @@ def pass_image(frame: Frame, name: str, exposure: float = 0.0) -> np.ndarray:
 
     ``beauty``/``ambient``/``diffuse``/``specular``: times ``2**exposure``, clamped,
     then sRGB-encoded. ``normal``: ``0.5 n + 0.5`` (already data, no transfer curve),
-    black on a miss. ``depth``: near white to far black over the hit depth range,
-    black on a miss.
+    black on a miss. ``depth``: linear over the hit depth range, from white (the
+    nearest hit) to 0.2 grey (the farthest, kept off black), black on a miss.
     """
     if name not in PASSES:
         raise OutputError(f"--pass: unknown pass {name!r}; use one of {', '.join(PASSES)}")
