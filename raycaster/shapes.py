@@ -173,6 +173,20 @@ class Shape:
 
 @dataclass
 class Sphere(Shape):
+    """A sphere, ``|p - center| = radius``, in object space.
+
+    Parameters
+    ----------
+    center : (3,) float
+    radius : float
+        Must be positive (the scene parser checks it).
+
+    Examples
+    --------
+    >>> Sphere(radius=2.0).bounding_sphere()[1]
+    2.0
+    """
+
     center: np.ndarray = field(default_factory=lambda: np.zeros(3))
     radius: float = 1.0
     kind = "sphere"
@@ -260,6 +274,15 @@ def _combine(parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, int]]) -> Tri
 
 @dataclass
 class Box(Shape):
+    """An axis-aligned box in object space (turn it with the object's transform).
+
+    Parameters
+    ----------
+    center : (3,) float
+    size : (3,) float, or one float for a cube
+        Edge lengths along x, y and z.
+    """
+
     center: np.ndarray = field(default_factory=lambda: np.zeros(3))
     size: np.ndarray = field(default_factory=lambda: np.ones(3))
     kind = "box"
@@ -331,6 +354,17 @@ def _disc(center: np.ndarray, normal: np.ndarray, e1, e2, radius: float, n: int)
 
 @dataclass
 class Cylinder(Shape):
+    """A circular cylinder from the centre of its ``base`` disc to that of its ``top``.
+
+    Parameters
+    ----------
+    base, top : (3,) float
+        Centres of the two end discs; the axis runs between them.
+    radius : float
+    capped : bool
+        Close both ends with discs; uncapped, it is an open tube.
+    """
+
     base: np.ndarray = field(default_factory=lambda: np.zeros(3))
     top: np.ndarray = field(default_factory=lambda: np.array([0.0, 1.0, 0.0]))
     radius: float = 1.0
@@ -395,6 +429,17 @@ class Cylinder(Shape):
 
 @dataclass
 class Cone(Shape):
+    """A circular cone from the centre of its ``base`` disc to its ``apex``.
+
+    Parameters
+    ----------
+    base, apex : (3,) float
+    radius : float
+        Radius of the base disc.
+    capped : bool
+        Close the base with a disc.
+    """
+
     base: np.ndarray = field(default_factory=lambda: np.zeros(3))
     apex: np.ndarray = field(default_factory=lambda: np.array([0.0, 1.0, 0.0]))
     radius: float = 1.0
