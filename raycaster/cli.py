@@ -44,7 +44,7 @@ def _raise_stopped(signum: int, frame: object) -> None:
 
 class _ArgumentParser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line, status 2, as for any bad input
-        self.exit(EXIT_BAD_INPUT, f"error: {message}\n")
+        self.exit(EXIT_BAD_INPUT, f"error: {message} (see {self.prog} --help)\n")
 
 
 def _positive_int(text: str) -> int:
@@ -70,9 +70,15 @@ def _finite_float(text: str) -> float:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
     parser = _ArgumentParser(
-        prog="raycaster", description="Ray cast scenes with the lecture's local illumination model."
+        prog="raycaster",
+        description="Ray cast scenes with the lecture's local illumination model.",
+        epilog="Exit status: 0 done, 1 a diff over its thresholds, 2 bad input, "
+        "128 + the signal's number when stopped (130 Ctrl-C, 143 SIGTERM, 129 SIGHUP).",
     )
+    parser.add_argument("--version", action="version", version=f"raycaster {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_ArgumentParser)
 
     r = sub.add_parser("render", help="render a scene file to EXR or PNG")

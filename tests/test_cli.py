@@ -250,3 +250,13 @@ def test_empty_output_name_is_an_error_not_the_default(tmp_path):
     assert proc.stderr == "error: -o: the output path is empty\n"
     assert len(proc.stderr.strip().splitlines()) == 1
     assert [p.name for p in tmp_path.iterdir()] == ["a.exr"]
+
+
+def test_version_and_a_usage_error_point_somewhere():
+    import raycaster as package
+
+    proc = run("--version")
+    assert proc.returncode == 0 and proc.stdout == f"raycaster {package.__version__}\n"
+    proc = run("render")
+    assert proc.returncode == 2
+    assert proc.stderr == "error: the following arguments are required: scene (see raycaster render --help)\n"
