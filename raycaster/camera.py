@@ -144,7 +144,18 @@ class Camera:
         return o, d
 
     def pixel_ray(self, row: int, col: int, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
-        """The (3,) origin and (3,) unit direction of the ray through a pixel centre."""
+        """The ray through the centre of pixel ``(row, col)`` of a ``width`` x ``height`` image.
+
+        Row 0 is the top row. The same ray, to the bit, as :meth:`generate_rays` gives
+        for ``(row + 0.5, col + 0.5)``.
+
+        Returns
+        -------
+        origin : (3,) float64
+            The COP (perspective), or the pixel's point on the window (orthographic).
+        direction : (3,) float64
+            Unit length.
+        """
         o, d = self.generate_rays(np.array([row + 0.5]), np.array([col + 0.5]), width, height)
         return o[0], d[0]
 

@@ -119,6 +119,18 @@ def attenuation(light: Light, distance: np.ndarray) -> np.ndarray:
 
     The clamp keeps ``f`` finite and at most 1 when the denominator reaches 0
     (a light at distance 0 with ``kc = 0``), as OpenGL's fixed pipeline did not.
+
+    Parameters
+    ----------
+    light : Light
+        Its ``attenuation`` is ``(kc, kl, kq)``.
+    distance : (n,) float
+        Distances from the light to the points shaded.
+
+    Returns
+    -------
+    (n,) float
+        ``f``, in (0, 1], of ``distance``'s dtype.
     """
     if light.type == "directional":
         return np.ones_like(distance)
@@ -137,6 +149,17 @@ def spot_factor(light: Light, s: np.ndarray) -> np.ndarray:
     ``cos(theta)^exponent`` times, within ``penumbra`` of the cutoff, the
     smoothstep ``1 - (3 t^2 - 2 t^3)``, ``t = (theta - (cutoff - penumbra)) / penumbra``.
     Point and directional lights give 1.
+
+    Parameters
+    ----------
+    light : Light
+    s : (n, 3) float
+        Unit vectors from the points shaded towards the light.
+
+    Returns
+    -------
+    (n,) float
+        The factor, in [0, 1], of ``s``'s dtype.
     """
     n = s.shape[0]
     if light.type != "spot":
