@@ -207,14 +207,26 @@ def linear_fit(rows: list[tuple[float, float]]) -> tuple[float, float, float]:
     return float(a), float(b), float(np.max(np.abs(sec - (a + b * mp)) / sec))
 
 
-def build_times(name: str, load, width: int = 512) -> dict:
-    """Load, then prepare() split into its parts: our arrays, embreex's copy loop, Embree's build."""
+def build_times(name: str, path: Path, width: int = 512) -> dict:
+    """A mesh file loaded by trimesh alone and by raycaster, then prepare() split into its parts.
+
+    raycaster's load (``meshes.load_mesh``, what ``shape = "mesh"`` does) is
+    trimesh's, plus the checks (finite, in range, degenerate and duplicate
+    triangles dropped) and, for a file without normals, the crease-preserving
+    smooth normals. prepare(): our arrays, embreex's copy loop, Embree's build.
+    """
+    import trimesh
     from embreex import rtcore_scene
     from embreex.mesh_construction import TriangleMesh
 
+    from raycaster.meshes import load_mesh
+
     start = time.perf_counter()
-    mesh = load()
+    mesh = trimesh.load(path, force="mesh", process=False)
     loaded = time.perf_counter() - start
+    start = time.perf_counter()
+    load_mesh(path)
+    ours_loaded = time.perf_counter() - start
     scene = mesh_scene(mesh, width, width)
     start = time.perf_counter()
     prep = raycaster.prepare(scene, width, width)
@@ -242,6 +254,7 @@ def build_times(name: str, load, width: int = 512) -> dict:
         "name": name,
         "triangles": prep.triangle_count,
         "load": loaded,
+        "load_mesh": ours_loaded,
         "prepare": prepare_s,
         "copy": copy_s,
         "build": build_s,
@@ -253,13 +266,18 @@ def triangle_scaling(quick: bool) -> list[dict]:
     import trimesh
 
     rows = []
-    for level in (4, 5, 6) if quick else (4, 5, 6, 7, 8, 9):
-        rows.append(build_times(f"icosphere {level}", lambda lv=level: icosphere(lv)))
+    with tempfile.TemporaryDirectory() as folder:
+        for level in (4, 5, 6) if quick else (4, 5, 6, 7, 8, 9):
+            # A binary PLY without normals, as a scan usually comes: raycaster computes them.
+            path = Path(folder) / f"icosphere{level}.ply"
+            path.write_bytes(trimesh.exchange.ply.export_ply(icosphere(level), encoding="binary", vertex_normal=False))
+            rows.append(build_times(f"icosphere {level}", path))
+            path.unlink()
     if not quick:
         for file in ("stanford-bunny.obj", "dragon_vrip_res3.ply", "spot.obj"):
             path = SHARED / file
             if path.is_file():
-                rows.append(build_times(file, lambda p=path: trimesh.load(p, force="mesh", process=False)))
+                rows.append(build_times(file, path))
     return rows
 
 
@@ -386,13 +404,16 @@ def main(argv: list[str] | None = None) -> None:
         print(f"\nFit, {label}: seconds = {a * 1e3:.1f} ms + {b:.4f} s x Mpix; largest deviation {dev:.0%}")
 
     print("\n## Load and build against triangles\n")
+    print("Icospheres are binary PLY files without normals. trimesh load = `trimesh.load` alone; raycaster load =")
+    print("`meshes.load_mesh` (trimesh's load, the checks, and smooth normals where the file has none).")
     print("prepare = ours (tessellation/transforms, normal and material tables; timed with the Embree scene left out)")
     print("+ embreex copy loop + Embree build (each timed apart on a scene of its own).\n")
-    print("| mesh | triangles | load s | prepare s | ours s | embreex copy s | Embree build s |")
-    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+    print("| mesh | triangles | trimesh load s | raycaster load s | prepare s | ours s | embreex copy s "
+          "| Embree build s |")  # fmt: skip
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for r in triangle_scaling(quick):
-        print(f"| {r['name']} | {r['triangles']:,} | {r['load']:.3f} | {r['prepare']:.3f} | {r['ours']:.3f} | "
-              f"{r['copy']:.3f} | {r['build']:.3f} |")  # fmt: skip
+        print(f"| {r['name']} | {r['triangles']:,} | {r['load']:.3f} | {r['load_mesh']:.3f} | {r['prepare']:.3f} | "
+              f"{r['ours']:.3f} | {r['copy']:.3f} | {r['build']:.3f} |")  # fmt: skip
 
     print("\n## Peak memory (whole process, lecture scene, 2 threads)\n")
     print("| output path | image | peak RSS MiB | seconds |")

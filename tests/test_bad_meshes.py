@@ -225,3 +225,26 @@ def test_impossible_counts_are_named_not_a_crash(tmp_path, name, content, what):
     with pytest.raises(SceneError) as info:
         load_mesh(tmp_path / name, where="objects[0].file")
     assert str(info.value).startswith(f"objects[0].file: {tmp_path / name}: ") and what in str(info.value)
+
+
+def test_row_groups_partition_rows_as_numpy_unique_does():
+    """meshes._row_groups replaces np.unique(axis=0) for speed: the same groups,
+    the same first rows, and 0.0 and -0.0 as one position."""
+    from raycaster.meshes import _cross, _row_groups
+
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        n, k = int(rng.integers(0, 40)), int(rng.integers(1, 4))
+        rows = rng.integers(0, 4, size=(n, k)).astype(rng.choice([np.int64, np.float64]))
+        if rows.dtype == np.float64:
+            rows[rng.random(rows.shape) < 0.2] *= -0.0
+        ids, first = _row_groups(rows)
+        _, u_first, u_ids = np.unique(rows, axis=0, return_index=True, return_inverse=True)
+        u_ids = u_ids.reshape(-1)
+        assert sorted(first.tolist()) == sorted(u_first.tolist())
+        assert np.array_equal(ids[:, None] == ids[None, :], u_ids[:, None] == u_ids[None, :])
+        assert np.array_equal(ids[first], np.arange(len(first)))
+        a, b = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
+        assert np.array_equal(_cross(a, b), np.cross(a, b))
+    ids, _ = _row_groups(np.array([[0.0, 1.0, 2.0], [-0.0, 1.0, 2.0]]))
+    assert ids[0] == ids[1]
