@@ -162,6 +162,39 @@ class _Progress:
 
 
 @contextlib.contextmanager
+def _status(text: str, quiet: bool, *, after: float = 1.0) -> Iterator[None]:
+    """``text`` and the seconds so far on stderr while a slow step runs, then cleared.
+
+    For the steps before the progress bar can count rows: loading a large mesh,
+    building its BVH. Shown only on a terminal, and only once the step has taken
+    ``after`` seconds, as the bar is; nothing is left behind on the screen.
+    """
+    if quiet or not sys.stderr.isatty():
+        yield
+        return
+    done = threading.Event()
+    shown = threading.Event()
+    start = time.monotonic()
+
+    def show() -> None:
+        while not done.wait(after if not shown.is_set() else 0.5):
+            shown.set()
+            sys.stderr.write(f"\r{text}... {time.monotonic() - start:.0f} s")
+            sys.stderr.flush()
+
+    worker = threading.Thread(target=show, name="raycaster-status", daemon=True)
+    worker.start()
+    try:
+        yield
+    finally:
+        done.set()
+        worker.join()
+        if shown.is_set():
+            sys.stderr.write("\r\x1b[K")  # back to the line's start, and clear it
+            sys.stderr.flush()
+
+
+@contextlib.contextmanager
 def _signals_cancel(cancel: threading.Event) -> Iterator[list[int]]:
     """While inside, a stop signal sets ``cancel`` instead of raising where it lands.
 
@@ -231,7 +264,8 @@ def _render(args: argparse.Namespace) -> int:
                 raise _Stopped(received[0])
 
         try:
-            scene = _load(args)
+            with _status(f"loading {scene_path.name}", args.quiet):
+                scene = _load(args)
             stop_if_asked()
             width, height, samples, threads = render_settings(
                 scene, None, args.width, args.height, args.samples, args.threads
@@ -246,7 +280,8 @@ def _render(args: argparse.Namespace) -> int:
             except TooLargeError as exc:
                 raise _too_large(args, exc) from None
             start = time.perf_counter()
-            prepared = prepare(scene, width, height)
+            with _status("tessellating and building the BVH", args.quiet):
+                prepared = prepare(scene, width, height)
             stop_if_asked()
             progress = _Progress(height, args.quiet)
             render_to_file(

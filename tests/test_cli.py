@@ -260,3 +260,33 @@ def test_version_and_a_usage_error_point_somewhere():
     proc = run("render")
     assert proc.returncode == 2
     assert proc.stderr == "error: the following arguments are required: scene (see raycaster render --help)\n"
+
+
+def test_a_slow_step_shows_its_status_on_a_terminal_and_clears_it(monkeypatch):
+    import io
+    import time
+
+    from raycaster import cli
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    screen = Terminal()
+    monkeypatch.setattr(sys, "stderr", screen)
+    with cli._status("building the BVH", quiet=False, after=0.01):
+        deadline = time.monotonic() + 30  # a hang guard: the status shows after 0.01 s
+        while "building the BVH..." not in screen.getvalue():
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+    assert screen.getvalue().startswith("\rbuilding the BVH... ") and screen.getvalue().endswith("\r\x1b[K")
+    # Not on a terminal, or with --quiet: nothing at all.
+    log = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", log)
+    with cli._status("building the BVH", quiet=False, after=0.0):
+        time.sleep(0.05)
+    quiet = Terminal()
+    monkeypatch.setattr(sys, "stderr", quiet)
+    with cli._status("building the BVH", quiet=True, after=0.0):
+        time.sleep(0.05)
+    assert log.getvalue() == "" and quiet.getvalue() == ""
