@@ -21,7 +21,7 @@ from pathlib import Path
 EXIT_OK = 0
 EXIT_DIFFERENT = 1
 EXIT_BAD_INPUT = 2
-EXIT_INTERRUPTED = 128 + signal.SIGINT
+EXIT_INTERRUPTED = 128 + signal.SIGINT  # Ctrl-C; SIGTERM and SIGHUP give 128 + theirs (STOP_SIGNALS)
 
 #: Signals that stop a render as Ctrl-C does (``timeout``, ``kill``, batch
 #: schedulers, a closed terminal), and what the one line says for each.
@@ -179,8 +179,11 @@ def _status(text: str, quiet: bool, *, after: float = 1.0) -> Iterator[None]:
     def show() -> None:
         while not done.wait(after if not shown.is_set() else 0.5):
             shown.set()
-            sys.stderr.write(f"\r{text}... {time.monotonic() - start:.0f} s")
-            sys.stderr.flush()
+            try:
+                sys.stderr.write(f"\r{text}... {time.monotonic() - start:.0f} s")
+                sys.stderr.flush()
+            except OSError:  # the terminal has gone (SIGHUP)
+                return
 
     worker = threading.Thread(target=show, name="raycaster-status", daemon=True)
     worker.start()
@@ -190,37 +193,70 @@ def _status(text: str, quiet: bool, *, after: float = 1.0) -> Iterator[None]:
         done.set()
         worker.join()
         if shown.is_set():
-            sys.stderr.write("\r\x1b[K")  # back to the line's start, and clear it
-            sys.stderr.flush()
+            # Back to the line's start, and clear it.
+            _quietly(lambda: (sys.stderr.write("\r\x1b[K"), sys.stderr.flush()))
+
+
+class _Stops:
+    """What :func:`_signals_cancel` hands its caller: the signals received, and the cancel event they set."""
+
+    def __init__(self, cancel: threading.Event) -> None:
+        self.cancel = cancel
+        self.received: list[int] = []
+        #: While True, a second signal raises at once (see _signals_cancel).
+        self.insist_raises = True
+
+    def stop_if_asked(self) -> None:
+        """Raise :class:`_Stopped` if a stop signal has come: call where stopping is safe."""
+        if self.received:
+            raise _Stopped(self.received[0])
 
 
 @contextlib.contextmanager
-def _signals_cancel(cancel: threading.Event) -> Iterator[list[int]]:
+def _signals_cancel(cancel: threading.Event) -> Iterator[_Stops]:
     """While inside, a stop signal sets ``cancel`` instead of raising where it lands.
 
-    The caller checks ``cancel`` where stopping is safe, and the bands check it
-    too, so the render unwinds from its own loop, where every file is closed and
-    the temporary output removed. An exception raised wherever the signal lands
-    is not safe: inside an output file's set-up it can skip the clean-up; inside
-    OpenImageIO's import its bindings abort the process; trimesh's import catches
-    it and carries on, so the signal is lost. Yields the list the signals
-    received are appended to.
+    The caller checks (:meth:`_Stops.stop_if_asked`) where stopping is safe, and
+    the bands check ``cancel`` too, so the render unwinds from its own loop,
+    where every file is closed and the temporary output removed. An exception
+    raised wherever the signal lands is not safe: inside an output file's set-up
+    it can skip the clean-up; inside OpenImageIO's import its bindings abort the
+    process; trimesh's import catches it and carries on, so the signal is lost.
+
+    A step between checks can be long (a 5 M-triangle mesh loads in about 20 s),
+    so a second signal while :attr:`_Stops.insist_raises` is true (no output file
+    open yet) raises at once, as an impatient user means it to.
     """
-    received: list[int] = []
+    stops = _Stops(cancel)
 
     def handler(signum: int, frame: object) -> None:
-        received.append(signum)
+        stops.received.append(signum)
         cancel.set()
+        if stops.insist_raises and len(stops.received) > 1:
+            raise _Stopped(stops.received[0])
 
     if threading.current_thread() is not threading.main_thread():
-        yield received
+        yield stops
         return
-    previous = {sig: signal.signal(sig, handler) for sig in STOP_SIGNALS}
+    previous = {}
     try:
-        yield received
+        # One at a time, each recorded as soon as it is in, so that the finally
+        # puts back every handler that was replaced, whenever a signal lands.
+        for sig in STOP_SIGNALS:
+            previous[sig] = signal.getsignal(sig)
+            signal.signal(sig, handler)
+        yield stops
     finally:
         for sig, old in previous.items():
             signal.signal(sig, old)
+
+
+def _quietly(close) -> None:
+    """``close()``, ignoring a terminal that has gone (SIGHUP: writes to it fail with EIO)."""
+    try:
+        close()
+    except OSError:
+        pass
 
 
 def _too_large(args: argparse.Namespace, exc: Exception) -> Exception:
@@ -229,7 +265,7 @@ def _too_large(args: argparse.Namespace, exc: Exception) -> Exception:
 
     gltf = Path(args.scene).suffix.lower() in (".gltf", ".glb")
     keys = [
-        f"--{key}" if getattr(args, key) else (f"the glTF camera's {key}" if gltf else f"image.{key}")
+        f"--{key}" if getattr(args, key) else (f"the default {key} (--{key} sets it)" if gltf else f"image.{key}")
         for key in ("width", "height", "samples")
     ]
     return SceneError(f"{args.scene}: {', '.join(keys)}: {exc.detail}")
@@ -257,16 +293,11 @@ def _render(args: argparse.Namespace) -> int:
         raise OutputError(f"--exposure: only for PNG output; {out} stores the linear values, unscaled")
     cancel = threading.Event()
     progress = None
-    with _signals_cancel(cancel) as received:
-
-        def stop_if_asked() -> None:
-            if cancel.is_set():
-                raise _Stopped(received[0])
-
+    with _signals_cancel(cancel) as stops:
         try:
             with _status(f"loading {scene_path.name}", args.quiet):
                 scene = _load(args)
-            stop_if_asked()
+            stops.stop_if_asked()
             width, height, samples, threads = render_settings(
                 scene, None, args.width, args.height, args.samples, args.threads
             )
@@ -282,27 +313,29 @@ def _render(args: argparse.Namespace) -> int:
             start = time.perf_counter()
             with _status("tessellating and building the BVH", args.quiet):
                 prepared = prepare(scene, width, height)
-            stop_if_asked()
+            stops.stop_if_asked()
             progress = _Progress(height, args.quiet)
+            stops.insist_raises = False  # from here on a file is open: only the bands' own checks stop it
             render_to_file(
                 scene, out, width, height, samples, threads, prepared=prepared, progress=progress, cancel=cancel,
                 exposure=args.exposure or 0.0, pass_name=args.pass_name,
             )  # fmt: skip
         except KeyboardInterrupt:
-            if received:  # the bands stopped for a signal: say which
-                raise _Stopped(received[0]) from None
+            if stops.received:  # the bands stopped for a signal: say which
+                raise _Stopped(stops.received[0]) from None
             raise
         finally:
             if progress is not None:
-                progress.close()
-    seconds = time.perf_counter() - start
-    if not args.quiet:
-        rays = width * height * samples
-        print(
-            f"{out}: {width}x{height}, {samples} spp, {threads} thread{'s' if threads != 1 else ''}, "
-            f"{seconds:.2f} s, {rays / seconds / 1e6:.3g} Mrays/s",
-            file=sys.stderr,
-        )
+                _quietly(progress.close)
+        # Still inside: a signal now, with the file in place, must not say "no output written".
+        seconds = time.perf_counter() - start
+        if not args.quiet:
+            rays = width * height * samples
+            print(
+                f"{out}: {width}x{height}, {samples} spp, {threads} thread{'s' if threads != 1 else ''}, "
+                f"{seconds:.2f} s, {rays / seconds / 1e6:.3g} Mrays/s",
+                file=sys.stderr,
+            )
     return EXIT_OK
 
 
@@ -319,9 +352,12 @@ def _probe(args: argparse.Namespace) -> int:
         from .errors import SceneError
 
         raise SceneError("probe: give the pixel as ROW COL or as --pixel ROW COL (one of the two)")
-    scene = _load(args)
-    probe = probe_pixel(scene, row, col, width=args.width, height=args.height)
-    print(json.dumps(probe_dict(probe), indent=2) if args.json else format_probe(probe))
+    with _signals_cancel(threading.Event()) as stops:
+        scene = _load(args)
+        stops.stop_if_asked()
+        probe = probe_pixel(scene, row, col, width=args.width, height=args.height)
+        stops.stop_if_asked()
+        print(json.dumps(probe_dict(probe), indent=2) if args.json else format_probe(probe))
     return EXIT_OK
 
 
@@ -346,9 +382,12 @@ def _diff(args: argparse.Namespace) -> int:
         "fail_percent": imagediff.DEFAULT_FAIL_PERCENT if args.failpercent is None else args.failpercent,
         "hard_fail": imagediff.DEFAULT_HARD_FAIL if args.hardfail is None else args.hardfail,
     }
-    result, difference = imagediff.compare_files(args.a, args.b, channels=channels, **thresholds)
-    if args.output is not None:
-        imagediff.write_difference(args.output, difference, channels)
+    with _signals_cancel(threading.Event()) as stops:
+        result, difference = imagediff.compare_files(args.a, args.b, channels=channels, **thresholds)
+        stops.stop_if_asked()
+        if args.output is not None:
+            stops.insist_raises = False  # the difference image is being written: let it finish or fail whole
+            imagediff.write_difference(args.output, difference, channels)
     if args.json:
         data = {k: (None if isinstance(v, float) and v != v else v) for k, v in result.as_dict().items()}
         data["psnr"] = None if result.psnr == float("inf") else result.psnr
@@ -369,11 +408,12 @@ def main(argv: list[str] | None = None) -> int:
     # SIGTERM and SIGHUP would otherwise kill the process where it stands and
     # leave the temporary output file behind; as exceptions they unwind it.
     previous = {}
-    if threading.current_thread() is threading.main_thread():
-        for sig in STOP_SIGNALS:
-            if sig != signal.SIGINT:  # Python's own handler already raises KeyboardInterrupt
-                previous[sig] = signal.signal(sig, _raise_stopped)
     try:
+        if threading.current_thread() is threading.main_thread():
+            for sig in STOP_SIGNALS:
+                if sig != signal.SIGINT:  # Python's own handler already raises KeyboardInterrupt
+                    previous[sig] = signal.getsignal(sig)
+                    signal.signal(sig, _raise_stopped)
         if args.command == "render":
             return _render(args)
         if args.command == "probe":
@@ -386,7 +426,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     except KeyboardInterrupt as exc:
         signum = getattr(exc, "signum", signal.SIGINT)
-        print(f"{STOP_SIGNALS[signum]}: no output written", file=sys.stderr)
+        _quietly(lambda: print(f"{STOP_SIGNALS[signum]}: no output written", file=sys.stderr))
         return 128 + signum
     except MemoryError:
         print("error: out of memory; lower the resolution or samples", file=sys.stderr)

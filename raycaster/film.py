@@ -1,10 +1,11 @@
 """The film: the rendered passes, and writing them to EXR and PNG with OpenImageIO.
 
-EXR holds float32 linear data for a compositor: ``R G B A`` (the beauty and its
-coverage), ``Z`` (camera-space depth along the view axis, ``inf`` where nothing
-is hit), ``N.X N.Y N.Z`` (world-space shading normal) and the ``ambient``,
-``diffuse`` and ``specular`` layers, with ``R = ambient.R + diffuse.R + specular.R``
-on fully covered pixels. PNG holds an 8-bit picture for the screen: exposure,
+EXR holds float32 linear data for a compositor: ``R G B A`` (the beauty
+premultiplied by its coverage ``A`` over nothing, so ``R = ambient.R + diffuse.R
++ specular.R`` on every pixel; the background is named in the header,
+``raycaster:background``), ``Z`` (camera-space depth along the view axis, ``inf``
+where nothing is hit), ``N.X N.Y N.Z`` (world-space shading normal) and the
+``ambient``, ``diffuse`` and ``specular`` layers. PNG holds an 8-bit picture for the screen: exposure,
 clamp to [0, 1], then the sRGB transfer function (OIIO's colour conversion).
 """
 
@@ -508,17 +509,42 @@ class StreamingEXR(_StreamingImage):
         return False
 
     def _patch_late_attributes(self) -> None:
-        # An EXR attribute is: name, NUL, type name, NUL, int32 size, value. The
-        # header's names are unique, so name + "float" + size 4 occurs once.
         with open(self.path, "r+b") as f:
-            header = f.read(1 << 16)
+            try:
+                attributes = _exr_header_attributes(f.read(1 << 20))
+            except ValueError as err:
+                raise OutputError(f"{self.final}: cannot read back the header written: {err}") from None
             for name, value in self._late.items():
-                key = name.encode() + b"\0float\0" + struct.pack("<i", 4)
-                at = header.find(key)
-                if at < 0 or header.find(key, at + 1) >= 0:
-                    raise OutputError(f"{self.final}: cannot set the header attribute {name} (not found once)")
-                f.seek(at + len(key))
+                if attributes.get(name, ("", 0, 0))[::2] != ("float", 4):
+                    raise OutputError(f"{self.final}: the header written has no float attribute {name} to set")
+                f.seek(attributes[name][1])
                 f.write(struct.pack("<f", value))
+
+
+def _exr_header_attributes(data: bytes) -> dict[str, tuple[str, int, int]]:
+    """Name -> (type name, offset of the value, size of the value) of a single-part OpenEXR header.
+
+    The layout (OpenEXR's file format): a magic number and a version field of
+    4 bytes each, then attributes, each a NUL-terminated name, a NUL-terminated
+    type name, a little-endian int32 size and the value; an empty name ends
+    the header. Walking them, rather than searching the bytes for a name, cannot
+    land inside another attribute, the offset table or the pixels.
+    """
+    if data[:4] != b"\x76\x2f\x31\x01":
+        raise ValueError("not an OpenEXR file")
+    if struct.unpack_from("<i", data, 4)[0] & 0x1000:
+        raise ValueError("a multi-part file")
+    found, at = {}, 8
+    while True:
+        end = data.index(b"\0", at)
+        if end == at:
+            return found
+        type_end = data.index(b"\0", end + 1)
+        if type_end + 5 > len(data):
+            raise ValueError("the header runs past what was read")
+        (size,) = struct.unpack_from("<i", data, type_end + 1)
+        found[data[at:end].decode("latin-1")] = (data[end + 1 : type_end].decode("latin-1"), type_end + 5, size)
+        at = type_end + 5 + size
 
 
 class StreamingPNG(_StreamingImage):
@@ -618,6 +644,12 @@ def write_image(
     pass_name: str = "beauty",
 ) -> Path:
     """Write a frame to ``path`` (.exr: every pass; .png: one pass, 8-bit sRGB).
+
+    An EXR's ``R G B`` are the beauty premultiplied over nothing when
+    ``frame.metadata`` names the background (``raycaster:background``), as every
+    frame :func:`raycaster.render` returns does (:meth:`Frame.exr_channels`). A
+    frame built by hand without it is written as it is: right for a black
+    background; otherwise set ``frame.metadata["raycaster:background"]`` first.
 
     Parameters
     ----------

@@ -63,12 +63,12 @@ class DiffResult:
     inf_a: int
     nan_b: int
     inf_b: int
-    inf_matched: int
     flip_mean: float
     fail: float
     fail_percent: float
     hard_fail: float
     passed: bool
+    inf_matched: int = 0  # last, with a default: callers that build it by position still can
 
     @property
     def fail_fraction_percent(self) -> float:
@@ -212,7 +212,7 @@ def compare_files(
     -------
     result : DiffResult
     difference : (H, W, C) float32
-        ``|a - b|`` per channel (NaN where either is NaN).
+        ``|a - b|`` per channel: NaN where either is NaN, 0 where both hold the same infinity.
 
     Raises
     ------
@@ -229,7 +229,8 @@ def compare_files(
         )
     result = compare_arrays(a, b, fail=fail, fail_percent=fail_percent, hard_fail=hard_fail)
     with np.errstate(invalid="ignore"):
-        difference = np.abs(a - b).astype(np.float32)
+        # inf - inf is NaN: an infinity both share (a miss's Z) differs by 0.
+        difference = np.where(a == b, 0.0, np.abs(a - b)).astype(np.float32)
     return result, difference
 
 

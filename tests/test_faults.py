@@ -371,11 +371,12 @@ def test_a_streamed_png_that_fails_half_way_says_one_line(tmp_path):
 # -- Ctrl-C -----------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize(
-    ("sig", "status", "said"),
-    [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated"), (signal.SIGHUP, 129, "hung up")],
-    ids=["SIGINT", "SIGTERM", "SIGHUP"],
-)
+STOPS = [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")]
+if hasattr(signal, "SIGHUP"):  # not on Windows
+    STOPS.append((signal.SIGHUP, 129, "hung up"))
+
+
+@pytest.mark.parametrize(("sig", "status", "said"), STOPS, ids=[s.name for s, _, _ in STOPS])
 @pytest.mark.parametrize("suffix", [".exr", ".png"])  # both stream band by band
 def test_a_signal_stops_a_render_promptly_and_leaves_nothing(tmp_path, suffix, sig, status, said):
     """Ctrl-C, ``kill`` / ``timeout`` / a batch scheduler (SIGTERM) and a closed
@@ -518,3 +519,26 @@ def test_container_headroom_counts_reclaimable_page_cache(tmp_path, files, expec
         (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / name).write_text(text)
     assert resources._cgroup_headroom(tmp_path) == expected
+
+
+def test_a_second_signal_while_loading_stops_at_once_and_handlers_are_put_back(tmp_path):
+    """The first stop signal only asks (it is honoured at the next safe point); a
+    second one before any file is open raises at once; afterwards, and after
+    cli.main, every handler is the one that was there before."""
+    before = {sig: signal.getsignal(sig) for sig in cli.STOP_SIGNALS}
+    cancel = threading.Event()
+    with pytest.raises(KeyboardInterrupt) as stopped:
+        with cli._signals_cancel(cancel) as stops:
+            os.kill(os.getpid(), signal.SIGTERM)
+            deadline = time.monotonic() + 30  # the handler runs at the next bytecode; a hang guard
+            while not stops.received:
+                assert time.monotonic() < deadline
+            assert cancel.is_set()
+            os.kill(os.getpid(), signal.SIGTERM)
+            while time.monotonic() < deadline:  # the second one raises here
+                pass
+            pytest.fail("the second signal did not raise")
+    assert stopped.value.signum == signal.SIGTERM
+    assert {sig: signal.getsignal(sig) for sig in cli.STOP_SIGNALS} == before
+    assert cli.main(["render", str(LECTURE), "-o", str(tmp_path / "x.png"), *SMALL]) == 0
+    assert {sig: signal.getsignal(sig) for sig in cli.STOP_SIGNALS} == before

@@ -49,13 +49,14 @@ def test_every_scene_has_a_reference():
     assert not missing, f"no reference for {missing}: run python tests/make_references.py {' '.join(missing)}"
 
 
-def save_failure(name: str, frame, ref_path: Path) -> Path:
+def save_failure(name: str, frame, over_nothing: np.ndarray, ref_path: Path) -> Path:
+    """The render, the reference and ``|beauty - reference|``, both beauties premultiplied over nothing."""
     folder = ARTIFACTS / name
     folder.mkdir(parents=True, exist_ok=True)
     raycaster.write_image(frame, folder / "img.exr")
     ref = read_image(ref_path)
     raycaster.write_image(frame, folder / "img.png")
-    diff = frame.color - ref
+    diff = over_nothing - ref
     diff_frame = raycaster.Frame.empty(*frame.alpha.shape, np.zeros(3))
     diff_frame.color = np.abs(diff).astype(np.float32)
     raycaster.write_image(diff_frame, folder / "diff.exr")
@@ -71,7 +72,7 @@ def test_scene_matches_reference(name):
     ref_path = REFS / f"{name}.exr"
     failures = []
     # The EXR's R, G, B are the beauty over nothing (premultiplied, no background:
-    # docs/formats.md); Frame.color has the background where coverage is short.
+    # docs/design.md, "Output"); Frame.color has the background where coverage is short.
     bg = np.asarray(scene.image.background, np.float32)
     over_nothing = frame.color - (np.float32(1) - frame.alpha[..., None]) * bg
     for label, chans in CHANNELS.items():
@@ -93,7 +94,7 @@ def test_scene_matches_reference(name):
     if bad.mean() * 100 > FAIL_PERCENT:
         failures.append(f"depth: {int(bad.sum())} pixels differ (misses, or relative error over {FAIL})")
     if failures:
-        folder = save_failure(name, frame, ref_path)
+        folder = save_failure(name, frame, over_nothing, ref_path)
         pytest.fail(f"{name} differs from its reference (artifacts in {folder}):\n" + "\n".join(failures))
 
 

@@ -30,6 +30,14 @@ SCENE_NAMES = ["lecture", "mesh", "spotlight", "colored-lights", "directional", 
 needs_numba = pytest.mark.skipif(kernels.get() is None, reason="numba is not installed (or RAYCASTER_NUMBA=0)")
 
 
+@pytest.fixture(autouse=True)
+def many_bands(monkeypatch):
+    """Bands of 600 rays: these small images then make many bands, so that a
+    2-thread render really runs on two threads (threads are capped at the
+    number of bands, and at the default 16384 rays these images are one)."""
+    monkeypatch.setattr(render_module, "BAND_PIXELS", 600)
+
+
 def load(name: str):
     path = SCENES / f"{name}.toml"
     if not path.is_file():
@@ -153,6 +161,7 @@ def test_threads_do_not_change_a_bit():
     scene = load("mesh")
     one = raycaster.render(scene, 90, 70, 2, threads=1)
     two = raycaster.render(scene, 90, 70, 2, threads=2)
+    assert (one.metadata["raycaster:threads"], two.metadata["raycaster:threads"]) == (1, 2)
     assert_same_frame(one, two)
 
 
@@ -438,3 +447,25 @@ def test_late_attribute_needs_a_float_placeholder(tmp_path):
         stream.set_late_attribute("raycaster:samples", 2.0)
     with pytest.raises(ValueError, match="raycaster:render_seconds: needs a float placeholder"):
         stream.set_late_attribute("raycaster:render_seconds", 2.0)
+
+
+def test_late_attribute_patch_refuses_a_header_without_its_placeholder(tmp_path):
+    import OpenImageIO as oiio
+
+    from raycaster.film import OutputError, StreamingEXR, _exr_header_attributes
+
+    path = tmp_path / "x.exr"
+    spec = oiio.ImageSpec(4, 4, 3, oiio.FLOAT)
+    spec.attribute("raycaster:render_seconds_other", 0.0)  # a longer name: must not match
+    out = oiio.ImageOutput.create(str(path))
+    assert out.open(str(path), spec) and out.write_image(np.ones((4, 4, 3), np.float32)) and out.close()
+    before = path.read_bytes()
+    assert "raycaster:render_seconds_other" in _exr_header_attributes(before)
+    stream = StreamingEXR(path, 4, 4, {"raycaster:render_seconds": 0.0})
+    stream.set_late_attribute("raycaster:render_seconds", 1.5)
+    with pytest.raises(OutputError, match="has no float attribute raycaster:render_seconds to set"):
+        stream._patch_late_attributes()
+    assert path.read_bytes() == before  # untouched
+    path.write_bytes(b"not an image")
+    with pytest.raises(OutputError, match="cannot read back the header written: not an OpenEXR file"):
+        stream._patch_late_attributes()
