@@ -134,7 +134,7 @@ def main() -> None:
         "Under each image: the command that made it (run from the repository root) and its\n"
         f"wall-clock time (load, render, write; default threads) on {machine}, measured\n"
         "inside one warm Python process: from a shell, each command also pays Python's\n"
-        "start-up and the imports, 0.74-0.90 s ([performance.md](performance.md#start-up-whole-processes)).\n"
+        "start-up and the imports, 0.74-0.94 s ([performance.md](performance.md#start-up-whole-processes)).\n"
         "Scenes wider than 480 pixels are rendered at 480 wide.\n"
     )
     (DOCS / "gallery.md").write_text(header + "\n" + "\n".join(sections))
