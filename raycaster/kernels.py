@@ -16,7 +16,10 @@ kernels do each stage in one loop that keeps a lane's values in registers:
 - ``render_band``: the last three fused into one call per band, for scenes with no
   curved primitive parts to refine;
 - ``ray_spans``: per band row, the span of columns whose rays can meet an
-  object's bounds (the cull, ``raycaster.render.CULL_TO_BOUNDS``).
+  object's bounds (the cull, ``raycaster.render.CULL_TO_BOUNDS``);
+- ``crease_fans``: not a render stage but mesh loading's costliest step, the
+  crease-preserving smooth normals of a mesh file without normals
+  (:func:`raycaster.meshes._smooth_normals`).
 
 The loops themselves are in :mod:`raycaster.kernels_numba`.
 

@@ -749,3 +749,106 @@ def render_band(
             normal_out[pix, 0], normal_out[pix, 1], normal_out[pix, 2] = n0 * inv, n1 * inv, n2 * inv
         else:
             normal_out[pix, 0], normal_out[pix, 1], normal_out[pix, 2] = 0.0, 0.0, 0.0
+
+
+# -- Mesh loading --------------------------------------------------------------------------
+
+
+@jit
+def _root(parent, i):
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]  # path halving
+        i = parent[i]
+    return i
+
+
+@jit
+def crease_fans(vertices, faces, pos, order, cos_crease):
+    """:func:`raycaster.meshes._smooth_normals` after its sort, in one pass per step.
+
+    Transcribes the numpy code line for line, without its temporaries (each a
+    full pass over 3 F corners through new memory): face normals and corner
+    angles; the sorted half-edges, of which neighbours with the same two
+    positions share an edge, joined where the edge is soft; the connected
+    fans, labelled by their lowest corner as scipy's ``connected_components``
+    labels them; and the corner-angle weighted normals, summed in corner order
+    as ``np.bincount`` sums them.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float64
+    faces : (F, 3) int64
+    pos : (F, 3) int64
+        The position id of each corner (:func:`raycaster.meshes._positions`).
+    order : (3 F,) int64
+        The half-edges (edge k of face f is ``3 f + k``, from corner k to k + 1)
+        sorted stably by (lower, higher) position id of their ends.
+    cos_crease : float
+        Faces meeting with normals closer than this are smooth across their edge.
+
+    Returns
+    -------
+    out_vertices : (fans, 3) float64
+    fan : (3 F,) int64
+        Each corner's fan, which becomes its vertex.
+    normals : (fans, 3) float64
+    """
+    count = faces.shape[0]
+    face_n = np.zeros((count, 3))
+    angle = np.empty((count, 3))
+    for f in range(count):
+        va, vb, vc = vertices[faces[f, 0]], vertices[faces[f, 1]], vertices[faces[f, 2]]
+        e1x, e1y, e1z = vb[0] - va[0], vb[1] - va[1], vb[2] - va[2]
+        e2x, e2y, e2z = vc[0] - va[0], vc[1] - va[1], vc[2] - va[2]
+        nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
+        length = math.sqrt(nx * nx + ny * ny + nz * nz)
+        if length > 0:
+            face_n[f, 0], face_n[f, 1], face_n[f, 2] = nx / length, ny / length, nz / length
+        for k in range(3):
+            p, q, r = vertices[faces[f, k]], vertices[faces[f, (k + 1) % 3]], vertices[faces[f, (k + 2) % 3]]
+            ax, ay, az = q[0] - p[0], q[1] - p[1], q[2] - p[2]
+            bx, by, bz = r[0] - p[0], r[1] - p[1], r[2] - p[2]
+            cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+            angle[f, k] = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), ax * bx + ay * by + az * bz)
+    corners = 3 * count
+    parent = np.arange(corners)
+    for i in range(corners - 1):
+        h, g = order[i], order[i + 1]
+        fh, kh, fg, kg = h // 3, h % 3, g // 3, g % 3
+        ah, bh = pos[fh, kh], pos[fh, (kh + 1) % 3]
+        ag, bg = pos[fg, kg], pos[fg, (kg + 1) % 3]
+        if min(ah, bh) != min(ag, bg) or max(ah, bh) != max(ag, bg):
+            continue
+        dot = face_n[fh, 0] * face_n[fg, 0] + face_n[fh, 1] * face_n[fg, 1] + face_n[fh, 2] * face_n[fg, 2]
+        if not dot > cos_crease:
+            continue
+        # The corners at the lower position's end join, and those at the higher's.
+        h_lo, h_hi = (3 * fh + kh, 3 * fh + (kh + 1) % 3) if ah <= bh else (3 * fh + (kh + 1) % 3, 3 * fh + kh)
+        g_lo, g_hi = (3 * fg + kg, 3 * fg + (kg + 1) % 3) if ag <= bg else (3 * fg + (kg + 1) % 3, 3 * fg + kg)
+        for x, y in ((h_lo, g_lo), (h_hi, g_hi)):
+            rx, ry = _root(parent, x), _root(parent, y)
+            if rx != ry:
+                parent[max(rx, ry)] = min(rx, ry)
+    fan = np.empty(corners, np.int64)
+    label = np.full(corners, -1, np.int64)
+    fans = 0
+    for i in range(corners):
+        r = _root(parent, i)
+        if label[r] < 0:
+            label[r] = fans
+            fans += 1
+        fan[i] = label[r]
+    normals = np.zeros((fans, 3))
+    out_vertices = np.empty((fans, 3))
+    for i in range(corners):
+        f, k = i // 3, i % 3
+        j, w = fan[i], angle[f, k]
+        for d in range(3):
+            normals[j, d] += face_n[f, d] * w
+            out_vertices[j, d] = vertices[faces[f, k], d]
+    for j in range(fans):
+        n = normals[j]
+        length = math.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
+        for d in range(3):
+            n[d] = n[d] / length if length > 0 else 0.0
+    return out_vertices, fan, normals

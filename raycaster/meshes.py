@@ -97,6 +97,19 @@ def _smooth_normals(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray
     count = faces.shape[0]
     if count == 0:
         return vertices[:0], faces, vertices[:0]
+    from . import kernels
+
+    kern = kernels.get()
+    if kern is not None:
+        # The same steps compiled (kernels_numba.crease_fans), after the same
+        # sort: numpy's temporaries over 3 F corners were most of a large load.
+        pos = _positions(vertices)[faces]
+        lo, hi = np.minimum(pos, np.roll(pos, -1, axis=1)).ravel(), np.maximum(pos, np.roll(pos, -1, axis=1)).ravel()
+        out_vertices, fan, normals = kern.crease_fans(
+            np.ascontiguousarray(vertices), np.ascontiguousarray(faces), np.ascontiguousarray(pos),
+            np.lexsort((hi, lo)), float(np.cos(np.radians(CREASE_ANGLE_DEG))),
+        )  # fmt: skip
+        return out_vertices, fan.reshape(count, 3), normals
     tri = vertices[faces]  # (F, 3 corners, 3)
     face_n = _cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     length = np.linalg.norm(face_n, axis=1, keepdims=True)

@@ -469,3 +469,43 @@ def test_late_attribute_patch_refuses_a_header_without_its_placeholder(tmp_path)
     path.write_bytes(b"not an image")
     with pytest.raises(OutputError, match="cannot read back the header written: not an OpenEXR file"):
         stream._patch_late_attributes()
+
+
+@needs_numba
+def test_compiled_crease_fans_match_numpy(monkeypatch):
+    """meshes._smooth_normals compiled (kernels_numba.crease_fans) against its numpy
+    code: the same fans and vertices, to the bit, and normals to an ulp or two
+    (libm's atan2 and numpy's may round the corner angles apart)."""
+    import trimesh
+
+    from raycaster import meshes
+
+    def both(v, f):
+        compiled = meshes._smooth_normals(v, f)
+        monkeypatch.setenv("RAYCASTER_NUMBA", "0")
+        plain = meshes._smooth_normals(v, f)
+        monkeypatch.setenv("RAYCASTER_NUMBA", "1")
+        return compiled, plain
+
+    ico = trimesh.creation.icosphere(subdivisions=3)
+    split = ico.vertices[ico.faces].reshape(-1, 3)  # every corner its own vertex, as an STL
+    cases = [
+        (ico.vertices, ico.faces),
+        (trimesh.creation.box().vertices, trimesh.creation.box().faces),  # creases on every edge
+        (split, np.arange(len(split)).reshape(-1, 3)),
+        # Three faces on one edge, a degenerate face, -0.0 against 0.0.
+        (np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [-0.0, 0, 0], [2, 0, 0]], float),
+         np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4], [5, 1, 2], [0, 1, 6]])),
+    ]  # fmt: skip
+    rng = np.random.default_rng(3)
+    for _ in range(100):
+        n = int(rng.integers(3, 30))
+        cases.append(
+            (rng.integers(0, 4, size=(n, 3)).astype(float), rng.integers(0, n, size=(int(rng.integers(1, 40)), 3)))
+        )
+    for v, f in cases:
+        (vc, fc, nc), (vp, fp, np_) = both(v, f)
+        np.testing.assert_array_equal(fc, fp)
+        np.testing.assert_array_equal(vc, vp)
+        assert_finite(nc, np_)
+        np.testing.assert_allclose(nc, np_, rtol=0, atol=1e-15)
