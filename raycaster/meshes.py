@@ -89,48 +89,47 @@ def _smooth_normals(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray
     normals : (V', 3) float64
         Unit normals (zero where a fan's faces cancel).
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     count = faces.shape[0]
     if count == 0:
         return vertices[:0], faces, vertices[:0]
+    # Edge k of a face runs from its corner k to corner k + 1, between two
+    # positions; sorted by them (stably), the faces on one edge are neighbours.
+    pos = _positions(vertices)[faces]
+    a, b = pos, np.roll(pos, -1, axis=1)
+    swap = a > b
+    lo, hi = np.where(swap, b, a).ravel(), np.where(swap, a, b).ravel()
+    order = np.lexsort((hi, lo))
+    cos_crease = float(np.cos(np.radians(CREASE_ANGLE_DEG)))
     from . import kernels
 
     kern = kernels.get()
     if kern is not None:
         # The same steps compiled (kernels_numba.crease_fans), after the same
         # sort: numpy's temporaries over 3 F corners were most of a large load.
-        pos = _positions(vertices)[faces]
-        lo, hi = np.minimum(pos, np.roll(pos, -1, axis=1)).ravel(), np.maximum(pos, np.roll(pos, -1, axis=1)).ravel()
         out_vertices, fan, normals = kern.crease_fans(
-            np.ascontiguousarray(vertices), np.ascontiguousarray(faces), np.ascontiguousarray(pos),
-            np.lexsort((hi, lo)), float(np.cos(np.radians(CREASE_ANGLE_DEG))),
-        )  # fmt: skip
+            np.ascontiguousarray(vertices), np.ascontiguousarray(faces), np.ascontiguousarray(pos), order, cos_crease
+        )
         return out_vertices, fan.reshape(count, 3), normals
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
     tri = vertices[faces]  # (F, 3 corners, 3)
     face_n = _cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     length = np.linalg.norm(face_n, axis=1, keepdims=True)
     face_n = np.divide(face_n, length, out=np.zeros_like(face_n), where=length > 0)
     to_next, to_prev = np.roll(tri, -1, axis=1) - tri, np.roll(tri, 1, axis=1) - tri
     angle = np.arctan2(np.linalg.norm(_cross(to_next, to_prev), axis=2), np.sum(to_next * to_prev, axis=2))
-    # Edge k of a face runs from its corner k to corner k + 1, between two positions.
-    pos = _positions(vertices)[faces]
     corner = np.arange(3 * count).reshape(count, 3)
-    a, b = pos, np.roll(pos, -1, axis=1)
     ca, cb = corner, np.roll(corner, -1, axis=1)
-    swap = a > b
-    lo, hi = np.where(swap, b, a).ravel(), np.where(swap, a, b).ravel()
     c_lo, c_hi = np.where(swap, cb, ca).ravel(), np.where(swap, ca, cb).ravel()
     face = np.repeat(np.arange(count), 3)
-    order = np.lexsort((hi, lo))
     lo, hi, c_lo, c_hi, face = lo[order], hi[order], c_lo[order], c_hi[order], face[order]
     # Faces on one edge are neighbours in this order; a soft edge joins their corners at each end.
     pair = (lo[1:] == lo[:-1]) & (hi[1:] == hi[:-1])
     soft = np.zeros_like(pair)
-    soft[pair] = np.sum(face_n[face[:-1][pair]] * face_n[face[1:][pair]], axis=1) > np.cos(np.radians(CREASE_ANGLE_DEG))
+    soft[pair] = np.sum(face_n[face[:-1][pair]] * face_n[face[1:][pair]], axis=1) > cos_crease
     i = np.concatenate([c_lo[:-1][soft], c_hi[:-1][soft]])
     j = np.concatenate([c_lo[1:][soft], c_hi[1:][soft]])
     graph = coo_matrix((np.ones(i.size, dtype=np.int8), (i, j)), shape=(3 * count, 3 * count))
