@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,16 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.skip(f"third-party data folder {SHARED_DATA} is absent")
     return SHARED_DATA
+
+
+@pytest.fixture
+def many_bands(monkeypatch):
+    """Bands of 600 rays: small test images then make many bands, so that a
+    2-thread render really runs on two threads (threads are capped at the
+    number of bands, and at the default 16384 rays such an image is one)."""
+    import raycaster.render  # noqa: F401  (loads the module; the name raycaster.render is the function)
+
+    monkeypatch.setattr(sys.modules["raycaster.render"], "BAND_PIXELS", 600)
 
 
 @pytest.fixture

@@ -24,12 +24,8 @@ render_module = sys.modules["raycaster.render"]
 needs_numba = pytest.mark.skipif(kernels.get() is None, reason="the cull runs on the compiled path only")
 
 
-@pytest.fixture(autouse=True)
-def many_bands(monkeypatch):
-    """Bands of 600 rays: these small images then make many bands, so that a
-    2-thread render really runs on two threads (threads are capped at the
-    number of bands, and at the default 16384 rays these images are one)."""
-    monkeypatch.setattr(render_module, "BAND_PIXELS", 600)
+#: Many bands, so that a 2-thread render really runs two (conftest.many_bands).
+pytestmark = pytest.mark.usefixtures("many_bands")
 
 
 def render_both(monkeypatch, scene, width, height, samples, threads=2, **prepare):

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import sys
 
 import numpy as np
 import pytest
@@ -524,10 +523,7 @@ def test_camera_on_a_surface_sees_it_at_depth_zero():
 
 
 @pytest.mark.parametrize("samples", [1, 4])
-def test_bit_identical_across_threads_and_runs(samples, monkeypatch):
-    # Bands of 600 rays: many bands, so that 2 threads really are two (they are
-    # capped at the number of bands).
-    monkeypatch.setattr(sys.modules["raycaster.render"], "BAND_PIXELS", 600)
+def test_bit_identical_across_threads_and_runs(samples, many_bands):
     scene = raycaster.load_scene(SCENES / "primitives.toml")
     prep = raycaster.prepare(scene, 160, 120)
     frames = [raycaster.render(scene, 160, 120, samples, threads=t, prepared=prep) for t in (1, 2, 2, 1)]
