@@ -200,8 +200,8 @@ def _status(text: str, quiet: bool, *, after: float = 1.0) -> Iterator[None]:
 class _Stops:
     """What :func:`_signals_cancel` hands its caller: the signals received, and the cancel event they set."""
 
-    def __init__(self, cancel: threading.Event) -> None:
-        self.cancel = cancel
+    def __init__(self) -> None:
+        self.cancel = threading.Event()
         self.received: list[int] = []
         #: While True, a second signal raises at once (see _signals_cancel).
         self.insist_raises = True
@@ -213,8 +213,8 @@ class _Stops:
 
 
 @contextlib.contextmanager
-def _signals_cancel(cancel: threading.Event) -> Iterator[_Stops]:
-    """While inside, a stop signal sets ``cancel`` instead of raising where it lands.
+def _signals_cancel() -> Iterator[_Stops]:
+    """While inside, a stop signal sets :attr:`_Stops.cancel` instead of raising where it lands.
 
     The caller checks (:meth:`_Stops.stop_if_asked`) where stopping is safe, and
     the bands check ``cancel`` too, so the render unwinds from its own loop,
@@ -227,11 +227,11 @@ def _signals_cancel(cancel: threading.Event) -> Iterator[_Stops]:
     so a second signal while :attr:`_Stops.insist_raises` is true (no output file
     open yet) raises at once, as an impatient user means it to.
     """
-    stops = _Stops(cancel)
+    stops = _Stops()
 
     def handler(signum: int, frame: object) -> None:
         stops.received.append(signum)
-        cancel.set()
+        stops.cancel.set()
         if stops.insist_raises and len(stops.received) > 1:
             raise _Stopped(stops.received[0])
 
@@ -272,28 +272,22 @@ def _too_large(args: argparse.Namespace, exc: Exception) -> Exception:
 
 
 def _render(args: argparse.Namespace) -> int:
-    from .film import check_output, output_format
+    from .film import OutputError, check_output
     from .render import BAND_PIXELS, prepare, render_settings, render_to_file
     from .resources import TooLargeError, check_render_memory
 
     scene_path = Path(args.scene)
     if args.output == "":
-        from .film import OutputError
-
         raise OutputError("-o: the output path is empty")
     out = Path(args.output) if args.output is not None else Path.cwd() / f"{scene_path.stem}.exr"
-    check_output(out, args.pass_name)  # the extension, the directory, not a directory itself: before any work
-    if output_format(out) == "exr" and args.pass_name != "beauty":  # fail before spending time rendering
-        from .film import OutputError
-
+    # The extension, the directory, not a directory itself: before any work.
+    fmt = check_output(out, args.pass_name)
+    if fmt == "exr" and args.pass_name != "beauty":
         raise OutputError(f"--pass {args.pass_name}: only for PNG output; {out} will hold every pass as EXR layers")
-    if output_format(out) == "exr" and args.exposure is not None:
-        from .film import OutputError
-
+    if fmt == "exr" and args.exposure is not None:
         raise OutputError(f"--exposure: only for PNG output; {out} stores the linear values, unscaled")
-    cancel = threading.Event()
     progress = None
-    with _signals_cancel(cancel) as stops:
+    with _signals_cancel() as stops:
         try:
             with _status(f"loading {scene_path.name}", args.quiet):
                 scene = _load(args)
@@ -303,7 +297,7 @@ def _render(args: argparse.Namespace) -> int:
             )
             # Bands stream into the file as they finish: no whole frame in memory
             # (but for a PNG of the depth pass, which is scaled over the whole image).
-            in_memory = output_format(out) == "png" and args.pass_name == "depth"
+            in_memory = fmt == "png" and args.pass_name == "depth"
             try:
                 check_render_memory(
                     width, height, samples, threads=threads, band_pixels=BAND_PIXELS, streaming=not in_memory
@@ -317,7 +311,7 @@ def _render(args: argparse.Namespace) -> int:
             progress = _Progress(height, args.quiet)
             stops.insist_raises = False  # from here on a file is open: only the bands' own checks stop it
             render_to_file(
-                scene, out, width, height, samples, threads, prepared=prepared, progress=progress, cancel=cancel,
+                scene, out, width, height, samples, threads, prepared=prepared, progress=progress, cancel=stops.cancel,
                 exposure=args.exposure or 0.0, pass_name=args.pass_name,
             )  # fmt: skip
         except KeyboardInterrupt:
@@ -352,7 +346,7 @@ def _probe(args: argparse.Namespace) -> int:
         from .errors import SceneError
 
         raise SceneError("probe: give the pixel as ROW COL or as --pixel ROW COL (one of the two)")
-    with _signals_cancel(threading.Event()) as stops:
+    with _signals_cancel() as stops:
         scene = _load(args)
         stops.stop_if_asked()
         probe = probe_pixel(scene, row, col, width=args.width, height=args.height)
@@ -382,7 +376,7 @@ def _diff(args: argparse.Namespace) -> int:
         "fail_percent": imagediff.DEFAULT_FAIL_PERCENT if args.failpercent is None else args.failpercent,
         "hard_fail": imagediff.DEFAULT_HARD_FAIL if args.hardfail is None else args.hardfail,
     }
-    with _signals_cancel(threading.Event()) as stops:
+    with _signals_cancel() as stops:
         result, difference = imagediff.compare_files(args.a, args.b, channels=channels, **thresholds)
         stops.stop_if_asked()
         if args.output is not None:

@@ -526,14 +526,13 @@ def test_a_second_signal_while_loading_stops_at_once_and_handlers_are_put_back(t
     second one before any file is open raises at once; afterwards, and after
     cli.main, every handler is the one that was there before."""
     before = {sig: signal.getsignal(sig) for sig in cli.STOP_SIGNALS}
-    cancel = threading.Event()
     with pytest.raises(KeyboardInterrupt) as stopped:
-        with cli._signals_cancel(cancel) as stops:
+        with cli._signals_cancel() as stops:
             os.kill(os.getpid(), signal.SIGTERM)
             deadline = time.monotonic() + 30  # the handler runs at the next bytecode; a hang guard
             while not stops.received:
                 assert time.monotonic() < deadline
-            assert cancel.is_set()
+            assert stops.cancel.is_set()
             os.kill(os.getpid(), signal.SIGTERM)
             while time.monotonic() < deadline:  # the second one raises here
                 pass
