@@ -127,7 +127,8 @@ def _freeze(a: np.ndarray | None) -> None:
 def shape_key(shape: Shape) -> tuple:
     """What a shape's triangles are made from, as a hashable key.
 
-    A primitive is its parameters (a changed radius is a new key). A mesh is the
+    A primitive is its parameters (a changed radius is a new key, an equal one
+    parsed again the same key). A mesh is the
     identity of its arrays, which are made read-only here: assigning new arrays
     (or a new :class:`~raycaster.shapes.TriangleSet`) is a new key, and an
     in-place write raises instead of going unseen.
@@ -147,7 +148,10 @@ def shape_key(shape: Shape) -> tuple:
             if isinstance(value, np.ndarray):
                 value = (value.dtype.str, value.shape, value.tobytes())
             values.append((f.name, value))
-        return (type(shape).__name__, id(shape), *values)
+        # A primitive is wholly its parameters: the same sphere parsed again (a
+        # sequence re-parses its scene per frame, raycaster.edits) is the same key,
+        # so its tessellation and BVH are kept.
+        return (type(shape).__name__, *values)
     return (type(shape).__name__, id(shape))
 
 

@@ -14,6 +14,7 @@ Nothing in a scene file is evaluated, and mesh files are only read from disk.
 from __future__ import annotations
 
 import codecs
+import dataclasses
 import json
 import math
 import os
@@ -185,6 +186,20 @@ def load_scene(path: str | os.PathLike) -> Scene:
         from .gltf import load_gltf_scene
 
         return load_gltf_scene(path)
+    return parse_scene(read_document(path), path)
+
+
+def read_document(path: str | os.PathLike) -> dict:
+    """The tables of a TOML scene file, as :func:`tomllib.load` gives them, unchecked.
+
+    What :func:`load_scene` parses, kept apart so that a scene can be re-made
+    with values written in (:mod:`raycaster.edits`) without reading the file again.
+
+    Raises
+    ------
+    SceneError
+        If the file cannot be read or is not TOML.
+    """
     label = str(path)
     try:
         with open(path, "rb") as f:
@@ -222,7 +237,7 @@ def load_scene(path: str | os.PathLike) -> Scene:
             levels += table.count(".") + 1 + (headers[-1].group(1) == b"[[")
         where = ".".join(part.strip() for part in (*table.split("."), key) if part.strip())
         raise _too_deep(label, where or f"line {line}", f"{depth + levels}") from None
-    return parse_scene(data, path)
+    return data
 
 
 def _too_many_digits(exc: ValueError) -> str:
@@ -241,7 +256,7 @@ def _too_deep(label: str | None, key: str | None, depth: str) -> SceneError:
     return SceneError(what if label is None else f"{label}: {what}")
 
 
-def parse_scene(data: Mapping, path: str | os.PathLike | None = None) -> Scene:
+def parse_scene(data: Mapping, path: str | os.PathLike | None = None, *, meshes: dict | None = None) -> Scene:
     """Build a scene from the tables of a parsed TOML file.
 
     Parameters
@@ -252,6 +267,11 @@ def parse_scene(data: Mapping, path: str | os.PathLike | None = None) -> Scene:
         The file ``data`` came from: it prefixes messages, and relative mesh paths
         start at its directory. With None, messages have no file prefix and
         relative paths are relative to the working directory.
+    meshes : dict, optional
+        Meshes already loaded, kept between calls by whoever passes it (a
+        sequence re-parses its scene once per frame): a mesh file named again
+        with the same options is the same :class:`~raycaster.shapes.Mesh`
+        object, so its BVH is not rebuilt. Its contents are this module's business.
 
     Returns
     -------
@@ -268,6 +288,8 @@ def parse_scene(data: Mapping, path: str | os.PathLike | None = None) -> Scene:
     raycaster.errors.SceneError: camera.fovv: unknown key (expected one of: type, eye, look_at, up, fov, window, near)
     """
     src = _Source(None if path is None else str(path), Path() if path is None else Path(path).parent)
+    if meshes is not None:
+        src = dataclasses.replace(src, meshes=meshes.setdefault("meshes", {}), spheres=meshes.setdefault("spheres", {}))
     depth, key = nesting(data)
     if depth > MAX_NESTING:
         raise _too_deep(src.label, key, f"{depth}")
