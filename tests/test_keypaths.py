@@ -67,7 +67,7 @@ def test_edited_scene_equals_the_file_with_the_value_written_in(tmp_path):
     file.write_text("\n".join(lines) + "\n")
     expected = render(load_scene(file))
     got = render(edited)
-    for name in (p.name for p in PASS_REGISTRY):
+    for name in (p.field for p in PASS_REGISTRY):
         assert np.isfinite(getattr(expected, name)).all()
         assert np.array_equal(getattr(got, name), getattr(expected, name)), name
 
