@@ -68,7 +68,9 @@ def test_edited_scene_equals_the_file_with_the_value_written_in(tmp_path):
     expected = render(load_scene(file))
     got = render(edited)
     for name in (p.field for p in PASS_REGISTRY):
-        assert np.isfinite(getattr(expected, name)).all()
+        # Depth is +inf where nothing is hit (its documented background); no pass has a NaN.
+        assert not np.isnan(getattr(expected, name)).any()
+        assert np.isfinite(expected.color).all()
         assert np.array_equal(getattr(got, name), getattr(expected, name)), name
 
 
