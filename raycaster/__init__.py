@@ -35,7 +35,7 @@ if _started_as_the_command():
     install_early_stop()
 
 from .camera import Camera
-from .errors import SceneError
+from .errors import RaycasterWarning, SceneError
 from .film import Frame, write_image
 from .geometry import PreparedScene, prepare
 from .lights import Light
@@ -62,6 +62,7 @@ __all__ = [
     "Plane",
     "PreparedScene",
     "RayResult",
+    "RaycasterWarning",
     "RenderOptions",
     "Scene",
     "SceneError",
