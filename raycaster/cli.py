@@ -115,7 +115,25 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--failpercent", type=_finite_float, default=None, help="allowed %% of failing pixels (0.02)")
     d.add_argument("--hardfail", type=_finite_float, default=None, help="no pixel may exceed this error (0.012)")
     d.add_argument("--json", action="store_true", help="print JSON instead of text")
+
+    v = sub.add_parser(
+        "view", help="a live view of a scene in the browser: edit lights, materials, camera; probe pixels"
+    )
+    v.add_argument("scene", help="scene file (.toml)")
+    v.add_argument("--port", type=_port, default=8765, help="port to listen on (default 8765; 0: any free one)")
+    v.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1, this machine only)")
+    v.add_argument("--no-browser", action="store_true", help="do not open the page in the default browser")
     return parser
+
+
+def _port(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a port number from 0 to 65535, got {value}")
+    return value
 
 
 def _load(args: argparse.Namespace):
@@ -482,6 +500,42 @@ def _diff(args: argparse.Namespace) -> int:
     return EXIT_OK if result.passed else EXIT_DIFFERENT
 
 
+def _view(args: argparse.Namespace) -> int:
+    """``raycaster view``: serve the scene's page until a stop signal (then 128 + its number, 130 for Ctrl-C)."""
+    import warnings
+
+    from .errors import RaycasterWarning, SceneError
+
+    try:
+        from .viewer.server import ViewerServer
+        from .viewer.state import ViewerState
+    except ImportError as exc:
+        raise SceneError(
+            f"view: needs the viewer extra ({exc.name} is not installed): pip install 'raycaster[viewer]'"
+        ) from None
+
+    def one_line(message, category, filename, lineno, file=None, line=None) -> None:
+        if issubclass(category, RaycasterWarning):
+            _quietly(lambda: print(f"warning: {message}", file=sys.stderr, flush=True))
+        else:
+            default_show(message, category, filename, lineno, file, line)
+
+    with warnings.catch_warnings():
+        default_show = warnings.showwarning
+        warnings.showwarning = one_line
+        warnings.simplefilter("default", RaycasterWarning)
+        with _signals_cancel() as stops:
+            state = _stoppable(stops, ViewerState.from_file, args.scene)
+        server = ViewerServer(state, host=args.host, port=args.port)
+        print(f"raycaster view: {server.url}  (Ctrl-C stops it)", flush=True)
+        signum = server.run(open_browser=not args.no_browser)
+    if signum is not None:
+        _quietly(lambda: print(f"{STOP_SIGNALS.get(signum, 'stopped')}: the viewer has stopped", file=sys.stderr))
+        args.status_if_stopped = 128 + signum
+        return 128 + signum
+    return EXIT_OK
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns the exit status."""
     parser = build_parser()
@@ -504,6 +558,8 @@ def main(argv: list[str] | None = None) -> int:
             return _probe(args)
         if args.command == "diff":
             return _diff(args)
+        if args.command == "view":
+            return _view(args)
         parser.error(f"unknown command {args.command!r}")
     except SceneError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -768,6 +768,7 @@ def write_image(
     *,
     exposure: float = 0.0,
     pass_name: str = "beauty",
+    png_compression: int | None = None,
 ) -> Path:
     """Write a frame to ``path`` (.exr: every pass; .png: one pass, 8-bit sRGB).
 
@@ -786,6 +787,11 @@ def write_image(
         EV applied to PNG output (x 2^EV); EXR stays unscaled linear.
     pass_name : str
         For PNG, which of :data:`PASSES` to write; an EXR always holds all of them.
+    png_compression : int, optional
+        zlib level 0-9 of a PNG; None leaves OpenImageIO's default (6). The
+        pixels are the same at any level: the viewer takes 1, about half the
+        encoding time of 6 for a file half as large again, which loopback
+        carries in well under a millisecond.
 
     Returns
     -------
@@ -814,5 +820,7 @@ def write_image(
             img = pass_image(frame, pass_name, exposure)
             spec = _spec(frame.width, frame.height, ["R", "G", "B"], oiio.UINT8, {})
             spec.attribute("oiio:ColorSpace", "srgb_rec709_scene")
+            if png_compression is not None:
+                spec.attribute("png:compressionLevel", int(png_compression))
             _write_buffer(tmp, spec, img, final)
     return final
