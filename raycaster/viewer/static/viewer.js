@@ -442,35 +442,38 @@ function showProbe(p) {
   if (p.hit) {
     const m = p.material;
     body.append(
-      el("p", { class: "mono" }, `n = ${fmtv(p.n)}   v = ${fmtv(p.v)}   material ${m.name}: ρa = ${fmtv(m.rho_a)}, ` +
-        `ρd = ${fmtv(m.rho_d)}, ρs = ${fmtv(m.rho_s)}, α = ${fmt(m.alpha)}`)
+      el("p", { class: "mono" }, `material ${m.name}: ρ_a = ${fmtv(m.rho_a)}, ` +
+        `ρ_d = ${fmtv(m.rho_d)}, ρ_s = ${fmtv(m.rho_s)}, α = ${fmt(m.alpha)}`)
     );
     for (const l of p.lights) {
       const table = el("table", { class: "light" });
       table.append(
         el("caption", { class: "mono" }, `light ${l.name} (${l.type}): I_a = ${fmtv(l.I_a)}, I_d = ${fmtv(l.I_d)}, I_s = ${fmtv(l.I_s)}`),
       );
-      if (l.type !== "ambient") {
-        table.append(
-          el("tr", {}, el("th", {}, "vectors"),
-            el("td", { colSpan: 3, class: "mono" }, `s = ${fmtv(l.s)}   r = 2 (n·s) n − s = ${fmtv(l.r)}`)),
-          el("tr", {}, el("th", {}, "dot products"),
-            el("td", { colSpan: 3, class: "mono" },
-              `s·n = ${fmt(l.s_dot_n)} → max(0, s·n) = ${fmt(l.lambert)}     r·v = ${fmt(l.r_dot_v)} → ` +
-              `max(0, r·v) = ${fmt(l.phong)}, ^α = ${fmt(l.phong_alpha)}     f = ${fmt(l.attenuation)}, spot = ${fmt(l.spot)}`)),
-        );
-      }
+      const mono = (text) => el("span", { class: "mono" }, text);
       table.append(
         el("tr", {}, el("th", {}, "I ="), el("th", { class: "eq" }, "I_a ρ_a"),
           el("th", { class: "eq" }, "+ f spot I_d ρ_d max(0, s·n)"), el("th", { class: "eq" }, "+ f spot I_s ρ_s max(0, r·v)^α")),
+      );
+      if (l.type !== "ambient") {
+        table.append(
+          el("tr", {}, el("th", {}, "vectors"), td(mono(`n = ${fmtv(p.n)}`)), td(mono(`s = ${fmtv(l.s)}`)),
+            td(mono(`v = ${fmtv(p.v)}`), el("br"), mono(`r = 2 (n·s) n − s = ${fmtv(l.r)}`))),
+          el("tr", {}, el("th", {}, "dot products"), td(mono(`f = ${fmt(l.attenuation)}, spot = ${fmt(l.spot)}`)),
+            td(mono(`s·n = ${fmt(l.s_dot_n)}`), el("br"), mono(`max(0, s·n) = ${fmt(l.lambert)}`)),
+            td(mono(`r·v = ${fmt(l.r_dot_v)}`), el("br"),
+              mono(`max(0, r·v) = ${fmt(l.phong)}, ^${fmt(m.alpha)} = ${fmt(l.phong_alpha)}`))),
+        );
+      }
+      table.append(
         el("tr", {}, el("th", {}, "with"),
-          td(el("span", { class: "mono" }, `${fmtv(l.I_a)} ${fmtv(m.rho_a)}`)),
-          td(el("span", { class: "mono" }, `${fmt(l.attenuation)} · ${fmt(l.spot)} · ${fmtv(l.I_d)} ${fmtv(m.rho_d)} · ${fmt(l.lambert)}`)),
-          td(el("span", { class: "mono" }, `${fmt(l.attenuation)} · ${fmt(l.spot)} · ${fmtv(l.I_s)} ${fmtv(m.rho_s)} · ${fmt(l.phong_alpha)}`))),
+          td(mono(`${fmtv(l.I_a)} ${fmtv(m.rho_a)}`)),
+          td(mono(`${fmt(l.attenuation)} · ${fmt(l.spot)} · ${fmtv(l.I_d)} ${fmtv(m.rho_d)} · ${fmt(l.lambert)}`)),
+          td(mono(`${fmt(l.attenuation)} · ${fmt(l.spot)} · ${fmtv(l.I_s)} ${fmtv(m.rho_s)} · ${fmt(l.phong_alpha)}`))),
         el("tr", {}, el("th", {}, "="),
-          td(swatch(l.ambient), el("span", { class: "mono" }, fmtv(l.ambient))),
-          td(swatch(l.diffuse), el("span", { class: "mono" }, fmtv(l.diffuse))),
-          td(swatch(l.specular), el("span", { class: "mono" }, fmtv(l.specular)))),
+          td(swatch(l.ambient), mono(fmtv(l.ambient))),
+          td(swatch(l.diffuse), mono(fmtv(l.diffuse))),
+          td(swatch(l.specular), mono(fmtv(l.specular)))),
       );
       body.append(table);
     }
