@@ -9,6 +9,7 @@ pixel for pixel.
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -624,3 +625,42 @@ def test_spot_controls_are_in_the_scene_json():
     c = client(SPOT)
     assert c.post("/api/edit", json={"lights[0].cutoff": 20, "lights[0].exponent": 8}).status_code == 200
     assert_one_line_error(c.post("/api/edit", json={"lights[0].cutoff": 5}), 400, "penumbra")
+
+
+@pytest.mark.slow
+def test_the_benchmark_runs_in_its_quick_mode(tmp_path):
+    """benchmarks/viewer.py --quick runs to the end and prints finite numbers (no time is asserted)."""
+    root = Path(__file__).resolve().parent.parent
+    done = subprocess.run(
+        [sys.executable, str(root / "benchmarks" / "viewer.py"), "--quick"],
+        capture_output=True, text=True, timeout=600, cwd=tmp_path,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    rows = [
+        [c.strip() for c in line.strip("|").split("|")]
+        for line in done.stdout.splitlines()
+        if line.startswith("| lecture") or line.startswith("| bunny")
+    ]
+    assert [r[1] for r in rows[:2]] == ["shininess (shiny_50)", "light position (a drag)"]
+    for row in rows:
+        for cell in row[2:7]:
+            median, p95 = (float(x) for x in cell.split(" / "))
+            assert math.isfinite(median) and math.isfinite(p95) and 0 <= median <= p95, cell
+    assert "nan" not in done.stdout.lower() and " inf" not in done.stdout.lower()
+
+
+def test_view_stops_on_sigterm_with_143():
+    proc, url = _start_view(str(LECTURE))
+    try:
+        import httpx
+
+        assert httpx.get(url + "api/scene", timeout=60).status_code == 200
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            status = proc.wait(30)
+        finally:
+            proc.kill()
+    err = proc.stderr.read()
+    assert status == 143, err
+    assert "Traceback" not in err and err.strip().splitlines()[-1] == "terminated: the viewer has stopped"
