@@ -188,7 +188,9 @@ def encode_split(scene: Path, width: int, height: int, repeats: int) -> dict:
             "write_image PNG (transform + write), zlib 1 (the viewer's)": median(
                 lambda: write_image(frame, folder / "a.png", png_compression=1)
             ),
-            "write_image PNG (transform + write), zlib 6 (the CLI's)": median(lambda: write_image(frame, folder / "b.png")),
+            "write_image PNG (transform + write), zlib 6 (the CLI's)": median(
+                lambda: write_image(frame, folder / "b.png")
+            ),
         }
         out["size at zlib 1 (KiB)"] = (folder / "a.png").stat().st_size / 1024
         out["size at zlib 6 (KiB)"] = (folder / "b.png").stat().st_size / 1024
