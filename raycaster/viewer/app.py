@@ -166,12 +166,12 @@ def create_app(
         params = _params(request, ("format",))
         fmt = params.get("format", "json")
         if fmt == "toml":
-            text = await run_in_threadpool(state.toml)
-            return PlainTextResponse(text, media_type="application/toml", headers=_version_header(state))
+            text, version = await run_in_threadpool(state.versioned_toml)
+            return PlainTextResponse(text, media_type="application/toml", headers=_version_header(version))
         if fmt != "json":
             raise BadRequest(f"format: expected json or toml, got {fmt[:40]!r}")
-        data = await run_in_threadpool(state.scene_json)
-        return JSONResponse(data, headers=_version_header(state))
+        data, version = await run_in_threadpool(state.versioned_scene_json)
+        return JSONResponse(data, headers=_version_header(version))
 
     async def edit(request: Request) -> Response:
         kind = request.headers.get("content-type", "").split(";")[0].strip().lower()
@@ -188,8 +188,8 @@ def create_app(
             raise BadRequest(f"/api/edit: the body is not JSON ({exc})") from None
         if not isinstance(changes, dict):
             raise BadRequest('/api/edit: expected a JSON object of key paths and values, as {"camera.eye": [0, 0, 9]}')
-        data = await run_in_threadpool(state.edit, changes)
-        return JSONResponse(data, headers=_version_header(state))
+        data, version = await run_in_threadpool(state.versioned_edit, changes)
+        return JSONResponse(data, headers=_version_header(version))
 
     async def render_(request: Request) -> Response:
         params = _params(request, ("width", "height", "pass", "format"))
@@ -207,7 +207,7 @@ def create_app(
         data = await run_in_threadpool(state.encode, result.frame, fmt, pass_name)
         encode = time.perf_counter() - start
         headers = {
-            **_version_header(state, result.version),
+            **_version_header(result.version),
             "Server-Timing": _server_timing(render=result.seconds, encode=encode),
             "X-Raycaster-Restarts": str(result.restarts),
             "Content-Disposition": f'inline; filename="{stem}.{fmt}"',
@@ -220,8 +220,8 @@ def create_app(
         if col is None or row is None:
             raise BadRequest("/api/probe: give the pixel as x=COL&y=ROW")
         width, height = _whole(params, "width", lo=1), _whole(params, "height", lo=1)
-        data = await run_in_threadpool(state.probe, row, col, width, height)
-        return JSONResponse(data, headers=_version_header(state))
+        data, version = await run_in_threadpool(state.versioned_probe, row, col, width, height)
+        return JSONResponse(data, headers=_version_header(version))
 
     @contextlib.asynccontextmanager
     async def lifespan(app):
@@ -261,8 +261,8 @@ def _internal_error(request: Request, exc: Exception) -> Response:
     return _error(f"internal error ({type(exc).__name__}); the server's log has the details", 500)
 
 
-def _version_header(state: ViewerState, version: int | None = None) -> dict[str, str]:
-    return {"X-Raycaster-Version": str(state.version if version is None else version), "Cache-Control": "no-store"}
+def _version_header(version: int) -> dict[str, str]:
+    return {"X-Raycaster-Version": str(version), "Cache-Control": "no-store"}
 
 
 class _HostCheck:

@@ -148,12 +148,21 @@ class ViewerState:
     # -- edits -----------------------------------------------------------------
 
     def edit(self, changes: Mapping[str, Any]) -> dict:
+        """Write ``changes`` (key path to value) into the scene, all or nothing; the new scene as JSON.
+
+        As :meth:`versioned_edit`, without the version.
+        """
+        return self.versioned_edit(changes)[0]
+
+    def versioned_edit(self, changes: Mapping[str, Any]) -> tuple[dict, int]:
         """Write ``changes`` (key path to value) into the scene, all or nothing.
 
         Returns
         -------
         dict
             The new scene as JSON (:meth:`scene_json`).
+        int
+            Its version: the number of edits applied since the file was read.
 
         Raises
         ------
@@ -182,7 +191,8 @@ class ViewerState:
             self._json = data
             if self._cancel is not None:
                 self._cancel.set()  # the render in progress shows an older version: stop it
-        return copy.deepcopy(data)
+            version = self._version
+        return copy.deepcopy(data), version
 
     def scene_json(self) -> dict:
         """The current scene as JSON, with the scene file's key paths.
@@ -192,8 +202,13 @@ class ViewerState:
         given too where the file leaves them out (the default in effect), so
         every value shown is the one rendered and each is editable at its key path.
         """
+        return self.versioned_scene_json()[0]
+
+    def versioned_scene_json(self) -> tuple[dict, int]:
+        """:meth:`scene_json` and its version, taken together (no edit can come between)."""
         with self._state_lock:
-            return copy.deepcopy(self._json)
+            data, version = self._json, self._version
+        return copy.deepcopy(data), version
 
     def _scene_json_of(self, scene: Scene, edits: Mapping[str, Any]) -> dict:
         data = plain(self.doc.with_values(edits) if edits else self.doc.data)
@@ -201,9 +216,14 @@ class ViewerState:
 
     def toml(self) -> str:
         """The edited scene as a TOML scene file (``doc.to_toml(edits)``; comments are not kept)."""
-        edits = self.edits()
+        return self.versioned_toml()[0]
+
+    def versioned_toml(self) -> tuple[str, int]:
+        """:meth:`toml` and the version it is of."""
+        with self._state_lock:
+            edits, version = copy.deepcopy(self._edits), self._version
         with self._doc_lock:
-            return self.doc.to_toml(edits)
+            return self.doc.to_toml(edits), version
 
     # -- frames ----------------------------------------------------------------
 
@@ -283,9 +303,15 @@ class ViewerState:
 
     def probe(self, row: int, col: int, width: int | None = None, height: int | None = None) -> dict:
         """What ``raycaster probe --json`` prints for pixel ``(row, col)`` of the newest version."""
+        return self.versioned_probe(row, col, width, height)[0]
+
+    def versioned_probe(
+        self, row: int, col: int, width: int | None = None, height: int | None = None
+    ) -> tuple[dict, int]:
+        """:meth:`probe` and the version it is of."""
         with self._render_lock:
-            scene, _ = self._current()
-            return probe_dict(probe_pixel(scene, row, col, width=width, height=height))
+            scene, version = self._current()
+            return probe_dict(probe_pixel(scene, row, col, width=width, height=height)), version
 
     def encode(self, frame: Frame, fmt: str, pass_name: str = "beauty") -> bytes:
         """The bytes of ``frame`` as the CLI writes it: an EXR of every pass, or an 8-bit PNG of one.

@@ -205,7 +205,8 @@ function numberInput(key, { min, max, step }) {
 }
 
 // Three number fields for a vec3 or an RGB value, sent as one edit of the whole array.
-function vectorControl(key, opts) {
+function vectorControl(path, opts) {
+  const key = keyOf(path);
   const inputs = [0, 1, 2].map((i) => numberInput(`${key}[${i}]`, opts));
   const wrap = el("div", { class: "vec", "data-key": key }, ...inputs);
   for (const input of inputs) {
@@ -215,7 +216,7 @@ function vectorControl(key, opts) {
     });
   }
   bound.push({
-    key,
+    path,
     set(value) {
       inputs.forEach((x, i) => {
         if (document.activeElement !== x) x.value = String(tidy(value[i]));
@@ -226,7 +227,8 @@ function vectorControl(key, opts) {
 }
 
 // A slider and a number field for one number; `log` maps the slider logarithmically (alpha spans 1..1000s).
-function scalarControl(key, { min, max, step, log = false }) {
+function scalarControl(path, { min, max, step, log = false }) {
+  const key = keyOf(path);
   const toSlider = (v) => (log ? (1000 * Math.log(v / min)) / Math.log(max / min) : v);
   const fromSlider = (s) => (log ? min * Math.pow(max / min, s / 1000) : s);
   const range = el("input", { type: "range", "data-key": key });
@@ -244,7 +246,7 @@ function scalarControl(key, { min, max, step, log = false }) {
     if (number.value !== "" && Number.isFinite(v)) queueEdit({ [key]: v });
   });
   bound.push({
-    key,
+    path,
     set(value) {
       if (document.activeElement !== number) number.value = String(tidy(value));
       if (document.activeElement !== range) range.value = String(toSlider(value));
@@ -253,18 +255,19 @@ function scalarControl(key, { min, max, step, log = false }) {
   return el("div", { class: "slider" }, range, number);
 }
 
-function getKey(data, key) {
-  // "materials.m.shininess", "lights[0].position": enough of the key-path grammar for what the page builds.
+// A control's place in the scene, as an array ["materials", "my red", "diffuse"], and its key path
+// spelt as the server reads it: materials."my red".diffuse (bare segments where they can be, else quoted).
+const seg = (name) => (/^[A-Za-z0-9_-]+$/.test(name) ? name : JSON.stringify(name));
+const keyOf = (path) =>
+  path.map((p, i) => (typeof p === "number" ? `[${p}]` : i === 0 ? seg(p) : `.${seg(p)}`)).join("");
+function getPath(data, path) {
   let node = data;
-  for (const part of key.match(/[^.[\]]+/g)) {
+  for (const part of path) {
     if (node === undefined || node === null) return undefined;
-    node = node[/^\d+$/.test(part) ? Number(part) : part];
+    node = node[part];
   }
   return node;
 }
-
-// Material names as key-path segments: bare when they can be, else quoted.
-const seg = (name) => (/^[A-Za-z0-9_-]+$/.test(name) ? name : JSON.stringify(name));
 
 function buildControls() {
   const box = $("controls");
@@ -275,36 +278,37 @@ function buildControls() {
 
   (scene.lights || []).forEach((light, i) => {
     const k = `lights[${i}]`;
+    const at = (name) => ["lights", i, name];
     const f = el("fieldset", {}, el("legend", {}, `${k} · ${light.type}${light.name ? " · " + light.name : ""}`));
     if ("position" in light) {
-      f.append(row("position", vectorControl(`${k}.position`, { step: 0.1 })));
+      f.append(row("position", vectorControl(at("position"), { step: 0.1 })));
       drag.append(el("option", { value: String(i) }, `moves ${k}`));
     }
-    if ("direction" in light) f.append(row("direction", vectorControl(`${k}.direction`, { step: 0.1 })));
-    f.append(row("I_a", vectorControl(`${k}.ambient`, { min: 0, step: 0.05 }), "ambient intensity (RGB)"));
-    if ("diffuse" in light) f.append(row("I_d", vectorControl(`${k}.diffuse`, { min: 0, step: 0.05 }), "diffuse intensity"));
-    if ("specular" in light) f.append(row("I_s", vectorControl(`${k}.specular`, { min: 0, step: 0.05 }), "specular intensity"));
+    if ("direction" in light) f.append(row("direction", vectorControl(at("direction"), { step: 0.1 })));
+    f.append(row("I_a", vectorControl(at("ambient"), { min: 0, step: 0.05 }), "ambient intensity (RGB)"));
+    if ("diffuse" in light) f.append(row("I_d", vectorControl(at("diffuse"), { min: 0, step: 0.05 }), "diffuse intensity"));
+    if ("specular" in light) f.append(row("I_s", vectorControl(at("specular"), { min: 0, step: 0.05 }), "specular intensity"));
     if (light.type === "spot") {
-      f.append(row("cutoff °", scalarControl(`${k}.cutoff`, { min: 0.5, max: 90, step: 0.5 })));
-      f.append(row("exponent", scalarControl(`${k}.exponent`, { min: 0, max: 128, step: 0.5 })));
+      f.append(row("cutoff °", scalarControl(at("cutoff"), { min: 0.5, max: 90, step: 0.5 })));
+      f.append(row("exponent", scalarControl(at("exponent"), { min: 0, max: 128, step: 0.5 })));
     }
     box.append(f);
   });
 
   for (const name of Object.keys(scene.materials || {})) {
-    const k = `materials.${seg(name)}`;
+    const at = (key) => ["materials", name, key];
     const f = el("fieldset", {}, el("legend", {}, `material ${name}`));
-    f.append(row("rho_a", vectorControl(`${k}.ambient`, { min: 0, max: 1, step: 0.01 }), "ambient reflectance"));
-    f.append(row("rho_d", vectorControl(`${k}.diffuse`, { min: 0, max: 1, step: 0.01 }), "diffuse reflectance"));
-    f.append(row("rho_s", vectorControl(`${k}.specular`, { min: 0, max: 1, step: 0.01 }), "specular reflectance"));
-    f.append(row("alpha", scalarControl(`${k}.shininess`, { min: 1, max: 1000, step: 1, log: true }), "shininess"));
+    f.append(row("rho_a", vectorControl(at("ambient"), { min: 0, max: 1, step: 0.01 }), "ambient reflectance"));
+    f.append(row("rho_d", vectorControl(at("diffuse"), { min: 0, max: 1, step: 0.01 }), "diffuse reflectance"));
+    f.append(row("rho_s", vectorControl(at("specular"), { min: 0, max: 1, step: 0.01 }), "specular reflectance"));
+    f.append(row("alpha", scalarControl(at("shininess"), { min: 1, max: 1000, step: 1, log: true }), "shininess"));
     box.append(f);
   }
 
   const cam = el("fieldset", {}, el("legend", {}, `camera · ${scene.camera.type}`));
-  cam.append(row("eye", vectorControl("camera.eye", { step: 0.1 })));
-  cam.append(row("look_at", vectorControl("camera.look_at", { step: 0.1 })));
-  if ("fov" in scene.camera) cam.append(row("fov °", scalarControl("camera.fov", { min: 1, max: 179, step: 0.5 })));
+  cam.append(row("eye", vectorControl(["camera", "eye"], { step: 0.1 })));
+  cam.append(row("look_at", vectorControl(["camera", "look_at"], { step: 0.1 })));
+  if ("fov" in scene.camera) cam.append(row("fov °", scalarControl(["camera", "fov"], { min: 1, max: 179, step: 0.5 })));
   box.append(cam);
 }
 
@@ -315,7 +319,7 @@ function setScene(data) {
   scene = data;
   if (rebuild) buildControls();
   for (const b of bound) {
-    const v = getKey(scene, b.key);
+    const v = getPath(scene, b.path);
     if (v !== undefined) b.set(v);
   }
 }
@@ -395,9 +399,16 @@ img.addEventListener(
     if (!scene) return;
     ev.preventDefault();
     const cam = scene.camera;
-    const off = scale(sub(cam.eye, cam.look_at), Math.exp(Math.sign(ev.deltaY) * Math.min(Math.abs(ev.deltaY), 200) * 0.001));
-    const eye = add(cam.look_at, off).map(tidy);
-    scene.camera.eye = eye; // so the next wheel step goes on from here before the server answers
+    const factor = Math.exp(Math.sign(ev.deltaY) * Math.min(Math.abs(ev.deltaY), 200) * 0.001);
+    if (cam.type === "orthographic") {
+      // Moving an orthographic eye changes nothing seen: zoom scales its window instead.
+      const window = cam.window.map((x) => tidy(x * factor));
+      scene.camera.window = window; // so the next wheel step goes on from here before the server answers
+      queueEdit({ "camera.window": window });
+      return;
+    }
+    const eye = add(cam.look_at, scale(sub(cam.eye, cam.look_at), factor)).map(tidy);
+    scene.camera.eye = eye;
     queueEdit({ "camera.eye": eye });
   },
   { passive: false }
