@@ -257,3 +257,61 @@ def test_dragging_a_light_moves_it_parallel_to_the_image(browser, viewer):
     # moves the light along +x only, with the pointer.
     assert math.isclose(x, -3 + 80 * 2 * math.tan(math.radians(15)) / 480, rel_tol=1e-3)
     assert math.isclose(y, 4, abs_tol=1e-6) and math.isclose(z, 8, abs_tol=1e-6)
+
+
+def test_the_pass_selector_shows_the_clis_pass(browser, viewer, tmp_path):
+    import OpenImageIO as oiio
+
+    open_page(browser, viewer)
+    for pass_name in ("specular", "normal", "depth"):
+        count = frames(browser)
+        Select(browser.find_element(By.ID, "pass")).select_by_value(pass_name)
+        wait_for_frame(browser, count)
+        out = tmp_path / f"{pass_name}.png"
+        args = ["render", str(LECTURE), "-o", str(out), "--width", "640", "--height", "480", "--pass", pass_name, "-q"]
+        assert cli.main(args) == 0
+        inp = oiio.ImageInput.open(str(out))
+        expected = np.asarray(inp.read_image(0, 0, 0, 3, oiio.UINT8)).reshape(480, 640, 3)
+        inp.close()
+        np.testing.assert_array_equal(shown_pixels(browser), expected, err_msg=pass_name)
+
+
+def test_copy_scene_and_the_save_links(browser, viewer):
+    import tomllib
+
+    import httpx
+
+    open_page(browser, viewer)
+    field = browser.find_element(By.CSS_SELECTOR, 'input[type=number][data-key="lights[0].position[1]"]')
+    count = frames(browser)
+    field.send_keys(Keys.CONTROL, "a")
+    field.send_keys("2.5", Keys.ENTER)
+    wait_for_frame(browser, count, version="1")
+    browser.find_element(By.ID, "copy-scene").click()
+    WebDriverWait(browser, WAIT).until(lambda d: d.find_element(By.ID, "toml-text").get_attribute("value"))
+    text = browser.find_element(By.ID, "toml-text").get_attribute("value")
+    data = tomllib.loads(text)
+    assert data["lights"][0]["position"] == [-3, 2.5, 8]
+    assert data == tomllib.loads(LECTURE.read_text().replace("position = [-3, 4, 8]", "position = [-3, 2.5, 8]"))
+    browser.find_element(By.CSS_SELECTOR, "#toml-dialog button").click()
+    # The save links name the frame shown: a PNG of the pass, an EXR of every pass, at the size shown.
+    png, exr = (browser.find_element(By.ID, i) for i in ("save-png", "save-exr"))
+    assert png.get_attribute("download") == "lecture-640x480.png"
+    assert exr.get_attribute("download") == "lecture-640x480.exr"
+    got = httpx.get(png.get_attribute("href"), timeout=WAIT)
+    assert got.status_code == 200 and got.content[:4] == b"\x89PNG" and got.headers["x-raycaster-version"] == "1"
+    got = httpx.get(exr.get_attribute("href"), timeout=WAIT)
+    assert got.status_code == 200 and got.content[:4] == b"\x76\x2f\x31\x01"  # OpenEXR's magic number
+
+
+def test_a_refused_edit_shows_its_one_line_and_puts_the_control_back(browser, viewer):
+    open_page(browser, viewer)
+    field = browser.find_element(By.CSS_SELECTOR, 'input[type=number][data-key="materials.shiny_50.shininess"]')
+    field.send_keys(Keys.CONTROL, "a")
+    field.send_keys("-3", Keys.ENTER)
+    error = browser.find_element(By.ID, "error")
+    WebDriverWait(browser, WAIT).until(lambda d: error.is_displayed())
+    assert error.text == "error: " + str(LECTURE) + ": materials.shiny_50.shininess: expected a number > 0, got -3"
+    # The field shows the scene's value again: the refused one never applied.
+    WebDriverWait(browser, WAIT).until(lambda d: field.get_attribute("value") == "50")
+    assert viewer.state.version == 0

@@ -71,8 +71,8 @@ async function pumpEdits() {
       requestFrame();
     } else {
       showError(await failure(r));
-      // The scene is unchanged on the server: put the controls back.
-      await loadScene();
+      // The scene is unchanged on the server: put the controls back, the one typed in too.
+      await loadScene(true);
     }
   } catch (err) {
     showError(`the viewer's server cannot be reached (${err})`);
@@ -217,9 +217,9 @@ function vectorControl(path, opts) {
   }
   bound.push({
     path,
-    set(value) {
+    set(value, force) {
       inputs.forEach((x, i) => {
-        if (document.activeElement !== x) x.value = String(tidy(value[i]));
+        if (force || document.activeElement !== x) x.value = String(tidy(value[i]));
       });
     },
   });
@@ -247,9 +247,9 @@ function scalarControl(path, { min, max, step, log = false }) {
   });
   bound.push({
     path,
-    set(value) {
-      if (document.activeElement !== number) number.value = String(tidy(value));
-      if (document.activeElement !== range) range.value = String(toSlider(value));
+    set(value, force) {
+      if (force || document.activeElement !== number) number.value = String(tidy(value));
+      if (force || document.activeElement !== range) range.value = String(toSlider(value));
     },
   });
   return el("div", { class: "slider" }, range, number);
@@ -312,7 +312,8 @@ function buildControls() {
   box.append(cam);
 }
 
-function setScene(data) {
+// Controls being typed in keep what is typed, unless `force` (the server refused it).
+function setScene(data, force = false) {
   const shape = (d) =>
     JSON.stringify([(d.lights || []).map((l) => l.type), Object.keys(d.materials || {}), d.camera.type, "fov" in d.camera]);
   const rebuild = scene === null || shape(scene) !== shape(data);
@@ -320,17 +321,17 @@ function setScene(data) {
   if (rebuild) buildControls();
   for (const b of bound) {
     const v = getPath(scene, b.path);
-    if (v !== undefined) b.set(v);
+    if (v !== undefined) b.set(v, force);
   }
 }
 
-async function loadScene() {
+async function loadScene(force = false) {
   const r = await fetch("/api/scene", { cache: "no-store" });
   if (!r.ok) {
     showError(await failure(r));
     return;
   }
-  setScene(await r.json());
+  setScene(await r.json(), force);
 }
 
 // ---------------------------------------------------------------- the image: drag, wheel, click
