@@ -100,36 +100,46 @@ def wait_for_frame(driver, after: int, version: str | None = None) -> None:
 
 def shown_pixels(driver) -> np.ndarray:
     """The image on the page, as the browser decoded it, (H, W, 3) uint8 (drawn on a canvas, read back losslessly)."""
-    import OpenImageIO as oiio
-
     url = driver.execute_script(
         "const img = document.getElementById('render');"
         "const c = document.createElement('canvas'); c.width = img.naturalWidth; c.height = img.naturalHeight;"
         "c.getContext('2d').drawImage(img, 0, 0); return c.toDataURL('image/png');"
     )
-    data = base64.b64decode(url.split(",", 1)[1])
     path = Path(f"/tmp/viewer-browser-{id(driver)}-{time.monotonic_ns()}.png")
-    path.write_bytes(data)
+    path.write_bytes(base64.b64decode(url.split(",", 1)[1]))
     try:
-        inp = oiio.ImageInput.open(str(path))
-        spec = inp.spec()
-        px = np.asarray(inp.read_image(0, 0, 0, spec.nchannels, oiio.UINT8)).reshape(spec.height, spec.width, -1)
-        inp.close()
+        return read_png(path)[..., :3]
     finally:
         path.unlink(missing_ok=True)
-    return px[..., :3]
 
 
-def cli_png(tmp_path: Path, scene: Path, width: int, height: int) -> np.ndarray:
+def read_png(path: Path) -> np.ndarray:
+    """An 8-bit PNG's pixels, (H, W, C) uint8."""
     import OpenImageIO as oiio
 
-    out = tmp_path / f"cli-{width}x{height}.png"
-    assert cli.main(["render", str(scene), "-o", str(out), "--width", str(width), "--height", str(height), "-q"]) == 0
-    inp = oiio.ImageInput.open(str(out))
+    inp = oiio.ImageInput.open(str(path))
+    assert inp is not None, oiio.geterror()
     spec = inp.spec()
     px = np.asarray(inp.read_image(0, 0, 0, spec.nchannels, oiio.UINT8)).reshape(spec.height, spec.width, -1)
     inp.close()
     return px
+
+
+def cli_png(tmp_path: Path, scene: Path, width: int, height: int, pass_name: str = "beauty") -> np.ndarray:
+    """``raycaster render SCENE -o X.png --width W --height H --pass P``, read back."""
+    out = tmp_path / f"cli-{pass_name}-{width}x{height}.png"
+    args = ["render", str(scene), "-o", str(out), "--width", str(width), "--height", str(height), "--pass", pass_name]
+    assert cli.main([*args, "-q"]) == 0
+    return read_png(out)
+
+
+def type_value(driver, key: str, text: str, version: str) -> None:
+    """Type ``text`` into the number field of ``key`` and press Enter, as a user would; wait for the new image."""
+    field = driver.find_element(By.CSS_SELECTOR, f'input[type=number][data-key="{key}"]')
+    count = frames(driver)
+    field.send_keys(Keys.CONTROL, "a")
+    field.send_keys(text, Keys.ENTER)
+    wait_for_frame(driver, count, version=version)
 
 
 def lecture_with(tmp_path: Path, old: str, new: str) -> Path:
@@ -170,10 +180,7 @@ def test_alpha_changed_with_the_control_changes_the_image_to_the_clis(browser, v
     np.testing.assert_array_equal(before_pixels, cli_png(tmp_path, LECTURE, 640, 480))
     field = browser.find_element(By.CSS_SELECTOR, 'input[type=number][data-key="materials.shiny_50.shininess"]')
     assert field.get_attribute("value") == "50"
-    count = frames(browser)
-    field.send_keys(Keys.CONTROL, "a")
-    field.send_keys("5", Keys.ENTER)
-    wait_for_frame(browser, count, version="1")
+    type_value(browser, "materials.shiny_50.shininess", "5", version="1")
     after = shown_pixels(browser)
     assert viewer.state.scene_json()["materials"]["shiny_50"]["shininess"] == 5
     changed = np.any(after != before_pixels, axis=-1)
@@ -187,11 +194,7 @@ def test_alpha_changed_with_the_control_changes_the_image_to_the_clis(browser, v
 
 def test_a_click_on_a_sphere_shows_the_clis_probe(browser, viewer, tmp_path, capsys):
     open_page(browser, viewer)
-    field = browser.find_element(By.CSS_SELECTOR, 'input[type=number][data-key="materials.shiny_5.shininess"]')
-    count = frames(browser)
-    field.send_keys(Keys.CONTROL, "a")
-    field.send_keys("20", Keys.ENTER)
-    wait_for_frame(browser, count, version="1")
+    type_value(browser, "materials.shiny_5.shininess", "20", version="1")
     img = browser.find_element(By.ID, "render")
     ActionChains(browser).move_to_element(img).click().perform()  # the image's centre: the middle sphere
     WebDriverWait(browser, WAIT).until(lambda d: d.find_elements(By.ID, "probe-sum"))
@@ -260,19 +263,12 @@ def test_dragging_a_light_moves_it_parallel_to_the_image(browser, viewer):
 
 
 def test_the_pass_selector_shows_the_clis_pass(browser, viewer, tmp_path):
-    import OpenImageIO as oiio
-
     open_page(browser, viewer)
     for pass_name in ("specular", "normal", "depth"):
         count = frames(browser)
         Select(browser.find_element(By.ID, "pass")).select_by_value(pass_name)
         wait_for_frame(browser, count)
-        out = tmp_path / f"{pass_name}.png"
-        args = ["render", str(LECTURE), "-o", str(out), "--width", "640", "--height", "480", "--pass", pass_name, "-q"]
-        assert cli.main(args) == 0
-        inp = oiio.ImageInput.open(str(out))
-        expected = np.asarray(inp.read_image(0, 0, 0, 3, oiio.UINT8)).reshape(480, 640, 3)
-        inp.close()
+        expected = cli_png(tmp_path, LECTURE, 640, 480, pass_name)
         np.testing.assert_array_equal(shown_pixels(browser), expected, err_msg=pass_name)
 
 
@@ -282,11 +278,7 @@ def test_copy_scene_and_the_save_links(browser, viewer):
     import httpx
 
     open_page(browser, viewer)
-    field = browser.find_element(By.CSS_SELECTOR, 'input[type=number][data-key="lights[0].position[1]"]')
-    count = frames(browser)
-    field.send_keys(Keys.CONTROL, "a")
-    field.send_keys("2.5", Keys.ENTER)
-    wait_for_frame(browser, count, version="1")
+    type_value(browser, "lights[0].position[1]", "2.5", version="1")
     browser.find_element(By.ID, "copy-scene").click()
     WebDriverWait(browser, WAIT).until(lambda d: d.find_element(By.ID, "toml-text").get_attribute("value"))
     text = browser.find_element(By.ID, "toml-text").get_attribute("value")
