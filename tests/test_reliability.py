@@ -40,8 +40,11 @@ def _library_files() -> list[Path]:
     # cli_startup.py is the command's own first step (its stop-signal handler
     # ends the process), a module apart only so that it can run before the
     # library's imports: it is part of the command, as cli.py is.
-    # Subpackages too (raycaster/accel/).
-    return sorted(p for p in PACKAGE.rglob("*.py") if p.name not in ("cli.py", "cli_startup.py"))
+    # Subpackages too (raycaster/accel/). raycaster/viewer/server.py is the
+    # command's too: `raycaster view` binds its socket there and hands it to
+    # uvicorn (the viewer's state and HTTP app, beside it, are scanned).
+    command = {PACKAGE / "cli.py", PACKAGE / "cli_startup.py", PACKAGE / "viewer" / "server.py"}
+    return sorted(p for p in PACKAGE.rglob("*.py") if p not in command)
 
 
 def _problems(tree: ast.AST) -> list[str]:
