@@ -132,6 +132,8 @@ def summarise(rows: list[dict]) -> dict:
         values = np.array([r[key] for r in rows]) * 1e3
         out[key] = (float(np.median(values)), float(np.percentile(values, 95)))
     out["kib"] = float(np.median([r["bytes"] for r in rows])) / 1024
+    # The fastest round: what a round costs when no neighbour's job lands on it.
+    out["fastest"] = float(min(r["total"] for r in rows)) * 1e3
     return out
 
 
@@ -220,11 +222,11 @@ def main() -> None:
         for name, path in scenes:
             results += run_scene(name, path, edits, width, height)
     print("## Round trip, ms: median / p95\n")
-    print("| scene | edit | total | edit request | render | PNG encode | transfer and HTTP | PNG KiB |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| scene | edit | total | edit request | render | PNG encode | transfer and HTTP | PNG KiB | fastest total |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for name, what, s in results:
         cells = " | ".join(f"{s[k][0]:.1f} / {s[k][1]:.1f}" for k in ("total", "edit", "render", "encode", "transfer"))
-        print(f"| {name} | {what} | {cells} | {s['kib']:.0f} |")
+        print(f"| {name} | {what} | {cells} | {s['kib']:.0f} | {s['fastest']:.1f} |")
     print("\n## The PNG encoding split, lecture frame, in-process (median ms)\n")
     print("| step | ms |")
     print("|---|---|")
