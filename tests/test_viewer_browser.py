@@ -246,6 +246,27 @@ def test_drag_orbits_the_camera_and_the_wheel_zooms(browser, viewer):
     assert np.linalg.norm(viewer.state.scene_json()["camera"]["eye"]) > 9  # scrolling down moves away
 
 
+def test_a_fast_drag_shows_frames_as_it_goes_and_cancels_no_render(browser, viewer):
+    open_page(browser, viewer)
+    img = browser.find_element(By.ID, "render")
+    count = frames(browser)
+    # 60 pointer moves 10 ms apart: far faster than a frame comes (tens of milliseconds at best).
+    chain = ActionChains(browser, duration=10).move_to_element(img).click_and_hold()
+    for _ in range(60):
+        chain.move_by_offset(2, 0)
+    chain.release().perform()
+    WebDriverWait(browser, WAIT).until(
+        lambda d: not d.execute_script("return editing || framing || Object.keys(pending).length")
+    )
+    # The page sends the next edit only once the last one's frame is shown, so
+    # no render it asked for was cancelled by its own newer edit...
+    assert img.get_attribute("data-restarts") == "0"
+    # ...and the last frame shows the last position.
+    assert img.get_attribute("data-version") == str(viewer.state.version)
+    assert frames(browser) > count and viewer.state.version >= 1
+    assert math.isclose(np.linalg.norm(viewer.state.scene_json()["camera"]["eye"]), 9, rel_tol=1e-5)
+
+
 def test_dragging_a_light_moves_it_parallel_to_the_image(browser, viewer):
     open_page(browser, viewer)
     Select(browser.find_element(By.ID, "drag-mode")).select_by_value("0")

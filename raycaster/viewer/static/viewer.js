@@ -9,6 +9,7 @@ const img = $("render");
 
 let scene = null; // the server's scene JSON (key paths as in the scene file)
 let frames = 0; // images shown so far (the browser tests wait on it)
+let restarts = 0; // renders the server began for this page and cancelled for a newer edit
 
 // ---------------------------------------------------------------- vectors
 
@@ -46,6 +47,11 @@ async function failure(response) {
 
 // ---------------------------------------------------------------- edits: latest wins, never interleaved
 
+// An edit is sent only when no edit is in flight and the frame of the last one has been
+// shown; what comes meanwhile (a drag's pointer moves, a slider) is folded into the next
+// edit. The server cancels a render when a newer edit comes, so sending every pointer move
+// would cancel every render of a long drag and show nothing until it stopped; this way the
+// picture follows the pointer at the rate the server renders.
 let pending = {}; // edits not yet sent, key path -> value (a newer value replaces an older one)
 let editing = false; // an edit request is in flight
 
@@ -55,7 +61,7 @@ function queueEdit(changes) {
 }
 
 async function pumpEdits() {
-  if (editing || Object.keys(pending).length === 0) return;
+  if (editing || framing || Object.keys(pending).length === 0) return;
   const body = pending;
   pending = {};
   editing = true;
@@ -148,6 +154,8 @@ async function pumpFrames() {
       frames += 1;
       img.dataset.frames = String(frames);
       img.dataset.version = r.headers.get("X-Raycaster-Version") || "";
+      restarts += Number(r.headers.get("X-Raycaster-Restarts") || 0);
+      img.dataset.restarts = String(restarts);
       img.dataset.width = String(w);
       img.dataset.height = String(h);
       const timing = Object.fromEntries(
@@ -164,6 +172,7 @@ async function pumpFrames() {
     }
   } finally {
     framing = false;
+    pumpEdits(); // what the user did while this frame was coming
   }
 }
 const fmtms = (ms) => (Number.isFinite(ms) ? `${ms.toFixed(1)} ms` : "—");
