@@ -309,7 +309,7 @@ def test_copy_scene_and_the_save_links(browser, viewer):
     browser.find_element(By.CSS_SELECTOR, "#toml-dialog button").click()
     # The save links name the frame shown: a PNG of the pass, an EXR of every pass, at the size shown.
     png, exr = (browser.find_element(By.ID, i) for i in ("save-png", "save-exr"))
-    assert png.get_attribute("download") == "lecture-640x480.png"
+    assert png.get_attribute("download") == "lecture-beauty-640x480.png"
     assert exr.get_attribute("download") == "lecture-640x480.exr"
     got = httpx.get(png.get_attribute("href"), timeout=WAIT)
     assert got.status_code == 200 and got.content[:4] == b"\x89PNG" and got.headers["x-raycaster-version"] == "1"

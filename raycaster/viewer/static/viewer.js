@@ -109,9 +109,11 @@ function renderSize() {
   return [w, h];
 }
 
+// pass null: the API's default (an EXR holds every pass).
 function renderURL(format, pass) {
   const [w, h] = renderSize();
-  return `/api/render?width=${w}&height=${h}&pass=${encodeURIComponent(pass)}&format=${format}`;
+  const which = pass === null ? "" : `&pass=${encodeURIComponent(pass)}`;
+  return `/api/render?width=${w}&height=${h}${which}&format=${format}`;
 }
 
 function requestFrame() {
@@ -181,8 +183,8 @@ function updateSaveLinks() {
   const [w, h] = renderSize();
   const pass = $("pass").value;
   $("save-png").href = renderURL("png", pass);
-  $("save-png").download = `${config.stem}${pass === "beauty" ? "" : "-" + pass}-${w}x${h}.png`;
-  $("save-exr").href = renderURL("exr", "beauty");
+  $("save-png").download = `${config.stem}-${pass}-${w}x${h}.png`;
+  $("save-exr").href = renderURL("exr", null);
   $("save-exr").download = `${config.stem}-${w}x${h}.exr`;
 }
 
