@@ -20,6 +20,10 @@ steps on one frame: the display transform (``film.pass_image``: exposure,
 clamp, OpenImageIO's sRGB conversion) and the PNG write at the viewer's zlib
 level 1 and at OpenImageIO's default 6.
 
+Also the fastest round, and the server process's CPU time per round (a mean,
+from /proc): on 2 cores a round cannot take less wall time than half its CPU
+time, and other jobs inflate CPU time far less than wall time.
+
 Prints Markdown tables (docs/viewer.md pastes them) and the load average, since
 timings on a shared machine move with it.
 """
@@ -104,7 +108,16 @@ class Viewer:
         except subprocess.TimeoutExpired:
             self.proc.kill()
 
+    def cpu_seconds(self) -> float:
+        """User + system CPU time of the server process so far (Linux; 0 elsewhere)."""
+        try:
+            fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            return 0.0
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
     def round_trip(self, edit: dict, width: int, height: int) -> dict:
+        cpu = self.cpu_seconds()
         start = time.perf_counter()
         r = self.http.post("/api/edit", json=edit)
         r.raise_for_status()
@@ -123,6 +136,7 @@ class Viewer:
             "encode": encode,
             "transfer": (done - edited) - render - encode,
             "bytes": len(png.content),
+            "cpu": self.cpu_seconds() - cpu,
         }
 
 
@@ -134,6 +148,9 @@ def summarise(rows: list[dict]) -> dict:
     out["kib"] = float(np.median([r["bytes"] for r in rows])) / 1024
     # The fastest round: what a round costs when no neighbour's job lands on it.
     out["fastest"] = float(min(r["total"] for r in rows)) * 1e3
+    # The server's CPU time per round (its clock ticks are 10 ms: a mean over the rounds):
+    # what the load of other jobs does not inflate, or much less than the wall time.
+    out["cpu"] = float(np.mean([r["cpu"] for r in rows])) * 1e3
     return out
 
 
@@ -222,11 +239,14 @@ def main() -> None:
         for name, path in scenes:
             results += run_scene(name, path, edits, width, height)
     print("## Round trip, ms: median / p95\n")
-    print("| scene | edit | total | edit request | render | PNG encode | transfer and HTTP | PNG KiB | fastest total |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print(
+        "| scene | edit | total | edit request | render | PNG encode | transfer and HTTP | PNG KiB "
+        "| fastest total | server CPU per round |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for name, what, s in results:
         cells = " | ".join(f"{s[k][0]:.1f} / {s[k][1]:.1f}" for k in ("total", "edit", "render", "encode", "transfer"))
-        print(f"| {name} | {what} | {cells} | {s['kib']:.0f} | {s['fastest']:.1f} |")
+        print(f"| {name} | {what} | {cells} | {s['kib']:.0f} | {s['fastest']:.1f} | {s['cpu']:.0f} |")
     print("\n## The PNG encoding split, lecture frame, in-process (median ms)\n")
     print("| step | ms |")
     print("|---|---|")
