@@ -106,7 +106,9 @@ class ViewerState:
         self.threads = threads
         self._edits: dict[str, Any] = {}
         self._version = 0
-        # Guards _edits, _version, _cancel and _closed: held only for moments.
+        # Guards _edits, _version, _json, _cancel and _closed: held while an edit
+        # is checked (a parse: milliseconds, unless it names a new mesh file) and
+        # for moments otherwise. Taken before _doc_lock, never after it.
         self._state_lock = threading.Lock()
         # Guards the document (its mesh table and the render cache it hands on).
         self._doc_lock = threading.Lock()
@@ -118,13 +120,13 @@ class ViewerState:
         self._scene_version = -1
         self._frame: FrameResult | None = None
         self._frame_key: tuple | None = None
-        self._tmp = tempfile.TemporaryDirectory(prefix="raycaster-view-", dir=_scratch_dir())
         # Parse the file once now: a bad file fails before any server starts,
         # with the parser's message, and its meshes are loaded here, once.
         with self._doc_lock:
             self._scene = doc.scene({})
         self._scene_version = 0
         self._json = self._scene_json_of(self._scene, {})
+        self._tmp = tempfile.TemporaryDirectory(prefix="raycaster-view-", dir=_scratch_dir())
 
     @classmethod
     def from_file(cls, path: str | os.PathLike, **kwargs) -> ViewerState:
