@@ -664,3 +664,18 @@ def test_view_stops_on_sigterm_with_143():
     err = proc.stderr.read()
     assert status == 143, err
     assert "Traceback" not in err and err.strip().splitlines()[-1] == "terminated: the viewer has stopped"
+
+
+def test_a_fault_of_the_server_is_500_one_line_and_it_keeps_serving(monkeypatch, caplog):
+    state = ViewerState.from_file(LECTURE)
+    c = TestClient(create_app(state), raise_server_exceptions=False)
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("a bug, with\na second line")
+
+    monkeypatch.setattr(state, "versioned_probe", broken)
+    response = c.get("/api/probe?x=5&y=5")
+    assert_one_line_error(response, 500, "internal error (RuntimeError)")
+    assert "a bug" not in response.text  # the details stay in the server's log
+    assert any("a bug" in str(r.exc_info[1]) for r in caplog.records if r.exc_info)
+    assert c.get("/api/render?width=32&height=24").status_code == 200
