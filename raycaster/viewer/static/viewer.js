@@ -302,6 +302,7 @@ function buildControls() {
     if (light.type === "spot") {
       f.append(row("cutoff °", scalarControl(at("cutoff"), { min: 0.5, max: 90, step: 0.5 })));
       f.append(row("exponent", scalarControl(at("exponent"), { min: 0, max: 128, step: 0.5 })));
+      f.append(row("penumbra", scalarControl(at("penumbra"), { min: 0, max: 90, step: 0.5 }), "soft edge in degrees, at most the cutoff"));
     }
     box.append(f);
   });
