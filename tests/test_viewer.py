@@ -679,3 +679,17 @@ def test_a_fault_of_the_server_is_500_one_line_and_it_keeps_serving(monkeypatch,
     assert "a bug" not in response.text  # the details stay in the server's log
     assert any("a bug" in str(r.exc_info[1]) for r in caplog.records if r.exc_info)
     assert c.get("/api/render?width=32&height=24").status_code == 200
+
+
+def test_the_display_transform_by_halves_is_the_whole_images(tmp_path):
+    """The viewer's PNG (its display transform made by halves of rows on two threads) has write_image's pixels."""
+    from raycaster.film import write_image
+
+    state = ViewerState.from_file(SPOT)
+    frame = state.frame(97, 61).frame  # an odd height: halves of 30 and 31 rows
+    for pass_name in PASSES:
+        out = tmp_path / f"{pass_name}.png"
+        write_image(frame, out, pass_name=pass_name)
+        expected = png_pixels(out)
+        assert expected.any() and expected.shape == (61, 97, 3)
+        np.testing.assert_array_equal(png_pixels(state.encode(frame, "png", pass_name)), expected, err_msg=pass_name)
