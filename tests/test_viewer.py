@@ -693,3 +693,16 @@ def test_the_display_transform_by_halves_is_the_whole_images(tmp_path):
         expected = png_pixels(out)
         assert expected.any() and expected.shape == (61, 97, 3)
         np.testing.assert_array_equal(png_pixels(state.encode(frame, "png", pass_name)), expected, err_msg=pass_name)
+
+
+def test_the_command_prints_the_exposure_warning_as_one_line(monkeypatch, capsys):
+    from raycaster.viewer import server
+
+    # Bound to loopback all the same, and not served: only the command's printing is under test.
+    monkeypatch.setattr(server, "is_loopback", lambda host: False)
+    monkeypatch.setattr(server.ViewerServer, "run", lambda self, open_browser=False: self.socket.close())
+    status, out, err = run_cli(capsys, "view", str(LECTURE), "--port", "0", "--no-browser")
+    assert status == 0
+    assert out.startswith("raycaster view: http://127.0.0.1:")
+    lines = err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("warning: serving on 127.0.0.1, not 127.0.0.1: anyone"), err
