@@ -706,3 +706,34 @@ def test_the_command_prints_the_exposure_warning_as_one_line(monkeypatch, capsys
     assert out.startswith("raycaster view: http://127.0.0.1:")
     lines = err.splitlines()
     assert len(lines) == 1 and lines[0].startswith("warning: serving on 127.0.0.1, not 127.0.0.1: anyone"), err
+
+
+def test_ctrl_c_during_a_render_stops_it_and_exits_130_at_once():
+    import httpx
+
+    proc, url = _start_view(str(LECTURE))
+    answers: list = []
+
+    def big_render() -> None:
+        try:  # about 12 Mpix: seconds of rendering, far longer than the stop may take
+            answers.append(httpx.get(url + "api/render?width=4000&height=3000", timeout=120).status_code)
+        except httpx.HTTPError as exc:
+            answers.append(type(exc).__name__)
+
+    try:
+        assert httpx.get(url + "api/render?width=32&height=24", timeout=60).status_code == 200  # warm
+        worker = threading.Thread(target=big_render)
+        worker.start()
+        time.sleep(0.5)
+        start = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        status = proc.wait(30)
+        stopped_in = time.monotonic() - start
+    finally:
+        proc.kill()
+    worker.join(60)
+    err = proc.stderr.read()
+    assert status == 130, err
+    assert "Traceback" not in err and err.strip().splitlines()[-1] == "interrupted: the viewer has stopped", err
+    assert stopped_in < 5, stopped_in  # the render was cancelled, not waited for
+    assert answers and answers[0] in (503, "RemoteProtocolError", "ReadError"), answers
