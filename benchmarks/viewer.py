@@ -18,7 +18,8 @@ the render and the PNG encoding as the server measures them (its
 HTTP, both ends). Then, in this process, the PNG encoding split into its two
 steps on one frame: the display transform (``film.pass_image``: exposure,
 clamp, OpenImageIO's sRGB conversion) and the PNG write at the viewer's zlib
-level 1 and at OpenImageIO's default 6.
+level 1 and at OpenImageIO's default 6; and the viewer's own encoding
+(``ViewerState.encode``: the same write at level 1 into its scratch folder, read back).
 
 Also the fastest round, and the server process's CPU time per round (a mean,
 from /proc): on 2 cores a round cannot take less wall time than half its CPU
@@ -202,8 +203,14 @@ def encode_split(scene: Path, width: int, height: int, repeats: int) -> dict:
         return float(np.median(times)) * 1e3
 
     try:
+        from raycaster.viewer.state import ViewerState
+
+        state = ViewerState.from_file(scene)
         out = {
             "pass_image (display transform)": median(lambda: pass_image(frame, "beauty")),
+            "the viewer's PNG (ViewerState.encode: write_image at zlib 1, read back)": median(
+                lambda: state.encode(frame, "png")
+            ),
             "write_image PNG (transform + write), zlib 1 (the viewer's)": median(
                 lambda: write_image(frame, folder / "a.png", png_compression=1)
             ),

@@ -769,7 +769,6 @@ def write_image(
     exposure: float = 0.0,
     pass_name: str = "beauty",
     png_compression: int | None = None,
-    display: np.ndarray | None = None,
 ) -> Path:
     """Write a frame to ``path`` (.exr: every pass; .png: one pass, 8-bit sRGB).
 
@@ -793,9 +792,6 @@ def write_image(
         pixels are the same at any level: the viewer takes 1, about half the
         encoding time of 6 for a file half as large again, which loopback
         carries in well under a millisecond.
-    display : (H, W, 3) float32, optional
-        For a PNG, ``pass_image(frame, pass_name, exposure)`` already made (the
-        viewer makes it by rows on two threads, as a streamed PNG does by bands).
 
     Returns
     -------
@@ -821,7 +817,7 @@ def write_image(
             spec.attribute("compression", "zip")
             _write_buffer(tmp, spec, data, final)
         else:
-            img = pass_image(frame, pass_name, exposure) if display is None else display
+            img = pass_image(frame, pass_name, exposure)
             spec = _spec(frame.width, frame.height, ["R", "G", "B"], oiio.UINT8, {})
             spec.attribute("oiio:ColorSpace", "srgb_rec709_scene")
             if png_compression is not None:

@@ -681,12 +681,12 @@ def test_a_fault_of_the_server_is_500_one_line_and_it_keeps_serving(monkeypatch,
     assert c.get("/api/render?width=32&height=24").status_code == 200
 
 
-def test_the_display_transform_by_halves_is_the_whole_images(tmp_path):
-    """The viewer's PNG (its display transform made by halves of rows on two threads) has write_image's pixels."""
+def test_the_viewers_png_has_write_images_pixels_for_every_pass(tmp_path):
+    """The viewer's PNG (written at zlib level 1) has the pixels of write_image's (level 6), pass by pass."""
     from raycaster.film import write_image
 
     state = ViewerState.from_file(SPOT)
-    frame = state.frame(97, 61).frame  # an odd height: halves of 30 and 31 rows
+    frame = state.frame(97, 61).frame
     for pass_name in PASSES:
         out = tmp_path / f"{pass_name}.png"
         write_image(frame, out, pass_name=pass_name)

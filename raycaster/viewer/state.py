@@ -33,16 +33,13 @@ import tempfile
 import threading
 import time
 from collections.abc import Mapping
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from ..edits import SceneDocument, format_key, parse_key, plain
 from ..errors import SceneError
-from ..film import PASSES, Frame, OutputError, pass_image, write_image
+from ..film import PASSES, Frame, OutputError, write_image
 from ..options import RenderOptions
 from ..probe import probe_dict, probe_pixel
 from ..resources import TooLargeError
@@ -331,35 +328,14 @@ class ViewerState:
             raise OutputError(f"pass: unknown pass {pass_name!r}; use one of {', '.join(PASSES)}")
         if fmt == "exr" and pass_name != "beauty":
             raise OutputError(f"pass: {pass_name}: only for PNG; an EXR holds every pass as a layer")
-        display = self._display(frame, pass_name) if fmt == "png" else None
         fd, name = tempfile.mkstemp(suffix=f".{fmt}", dir=self._tmp.name)
         os.close(fd)
         path = Path(name)
         try:
-            compression = PNG_COMPRESSION if fmt == "png" else None
-            write_image(frame, path, pass_name=pass_name, png_compression=compression, display=display)
+            write_image(frame, path, pass_name=pass_name, png_compression=PNG_COMPRESSION if fmt == "png" else None)
             return path.read_bytes()
         finally:
             path.unlink(missing_ok=True)
-
-    def _display(self, frame: Frame, pass_name: str) -> np.ndarray:
-        """``pass_image(frame, pass_name)``, made by halves of rows on two threads.
-
-        The display transform works pixel by pixel, so by rows it gives the
-        same values, as a streamed PNG's bands do (``film.StreamingPNG``); but
-        the depth pass is scaled over the whole image, so it is made whole.
-        OpenImageIO's colour conversion releases the GIL and runs on one core:
-        on two it takes about half the time, and the render, done by then, has
-        left both free.
-        """
-        if pass_name == "depth" or frame.height < 2:
-            return pass_image(frame, pass_name)
-        half = frame.height // 2
-        with ThreadPoolExecutor(max_workers=2, thread_name_prefix="raycaster-view-encode") as pool:
-            parts = list(
-                pool.map(lambda rows: pass_image(frame.rows(*rows), pass_name), ((0, half), (half, frame.height)))
-            )
-        return np.concatenate(parts)
 
     def close(self) -> None:
         """Stop the render in progress and refuse new ones (the server is shutting down)."""
