@@ -68,6 +68,7 @@ def _finite_float(text: str) -> float:
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
     from .film import PASSES
+    from .framing import UP_AXES, VIEWS
 
     parser = _ArgumentParser(
         prog="raycaster",
@@ -79,7 +80,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_ArgumentParser)
 
     r = sub.add_parser("render", help="render a scene file to EXR or PNG")
-    r.add_argument("scene", help="scene file (.toml, or glTF 2.0 .gltf/.glb)")
+    r.add_argument(
+        "scene", help="scene file (.toml, or glTF 2.0 .gltf/.glb), or a mesh file (.obj, .ply, .stl, .off) to frame"
+    )
     r.add_argument("-o", "--output", help="output .exr or .png (default: <scene stem>.exr here)")
     r.add_argument("--width", type=_positive_int, help="override [image] width")
     r.add_argument("--height", type=_positive_int, help="override [image] height")
@@ -95,6 +98,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
     r.add_argument("--camera", help="glTF only: which camera (index into cameras, or a camera or node name)")
+    _view_arguments(r, VIEWS, UP_AXES)
+    r.add_argument(
+        "--print-scene",
+        nargs="?",
+        const="-",
+        metavar="FILE",
+        help="write the TOML scene this render would use to FILE (mesh paths relative to it), "
+        "or to stdout (absolute paths), and render nothing",
+    )
 
     p = sub.add_parser("probe", help="print the shading of one pixel's ray, term by term")
     p.add_argument("scene", help="scene file (.toml, .gltf or .glb)")
@@ -104,6 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--width", type=_positive_int, help="override [image] width (probe a render of this size)")
     p.add_argument("--height", type=_positive_int, help="override [image] height")
     p.add_argument("--camera", help="glTF only: which camera")
+    _view_arguments(p, VIEWS, UP_AXES)
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
 
     d = sub.add_parser("diff", help="compare two images, like OIIO's idiff (exit 1 over the thresholds)")
@@ -118,10 +131,39 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _load(args: argparse.Namespace):
-    """The scene named on the command line; glTF files take the size and camera options."""
-    from .parser import load_scene
+def _view_arguments(parser: argparse.ArgumentParser, views, ups) -> None:
+    parser.add_argument(
+        "--view",
+        choices=views,
+        help="mesh and glTF files: frame the whole mesh from this side (default iso: front, above, right; "
+        "a glTF file's own camera otherwise)",
+    )
+    parser.add_argument("--up", choices=ups, help="mesh and glTF files: the up axis the views are named in (default y)")
 
+
+def _document(args: argparse.Namespace):
+    """The scene file's tables (:class:`raycaster.edits.SceneDocument`) for a TOML or mesh file; None for glTF."""
+    from .edits import SceneDocument
+    from .errors import SceneError
+    from .meshview import DIRECT_SUFFIXES, mesh_document
+
+    path = Path(args.scene)
+    suffix = path.suffix.lower()
+    if suffix in (".gltf", ".glb"):
+        return None
+    if suffix in DIRECT_SUFFIXES:
+        if args.camera is not None:
+            raise SceneError(f"--camera: only for glTF scenes; {path} is a mesh, framed from --view")
+        return mesh_document(path, width=args.width, height=args.height, view=args.view or "iso", up=args.up or "y")
+    for flag in ("camera", "view", "up"):
+        if getattr(args, flag, None) is not None:
+            what = "glTF scenes" if flag == "camera" else "mesh and glTF files"
+            raise SceneError(f"--{flag}: only for {what}; {path} sets its camera in [camera]")
+    return SceneDocument.from_file(path)
+
+
+def _load(args: argparse.Namespace):
+    """The scene named on the command line; glTF and mesh files take the size, camera and view options."""
     path = Path(args.scene)
     if path.suffix.lower() in (".gltf", ".glb"):
         from .gltf import load_gltf_scene
@@ -129,12 +171,45 @@ def _load(args: argparse.Namespace):
         camera = args.camera
         if camera is not None and camera.isdigit():
             camera = int(camera)
-        return load_gltf_scene(path, width=args.width, height=args.height, camera=camera, require_triangles=True)
-    if args.camera is not None:
-        from .errors import SceneError
+        return load_gltf_scene(
+            path, width=args.width, height=args.height, camera=camera, require_triangles=True,
+            view=args.view, up=args.up or "y",
+        )  # fmt: skip
+    return _document(args).scene()
 
-        raise SceneError(f"--camera: only for glTF scenes; {path} sets its camera in [camera]")
-    return load_scene(path)
+
+def _print_scene(args: argparse.Namespace) -> int:
+    """``render --print-scene``: the scene file this render would use, to stdout or a file; no render."""
+    from .errors import SceneError
+    from .film import AtomicOutput, refuse_inputs
+    from .meshview import scene_text
+    from .schedule import render_settings
+
+    doc = _document(args)
+    if doc is None:
+        raise SceneError(f"--print-scene: {args.scene} is a glTF scene; its cameras and lights have no TOML form here")
+    scene = doc.scene()
+    # The size the render would take (one side alone keeps the scene's aspect), written in.
+    width, height, _, _ = render_settings(scene, None, args.width, args.height, args.samples, 1)
+    edits = {"image.width": width, "image.height": height}
+    if args.samples is not None:
+        edits["image.samples"] = args.samples
+    doc.data = doc.with_values(edits)
+    if args.print_scene == "-":
+        sys.stdout.write(scene_text(doc))
+        return EXIT_OK
+    out = Path(args.print_scene)
+    if out.is_dir():
+        raise SceneError(f"--print-scene: {out} is a directory; give a file name ending in .toml")
+    if not (out.parent if str(out.parent) else Path(".")).is_dir():
+        raise SceneError(f"--print-scene: the directory of {out} does not exist")
+    refuse_inputs(out, _scene_inputs(scene), "an input of this scene")
+    text = scene_text(doc, out)
+    with AtomicOutput(out) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+    if not args.quiet:
+        print(f"{out}: the scene of {args.scene}", file=sys.stderr)
+    return EXIT_OK
 
 
 class _Progress:
@@ -354,6 +429,8 @@ def _scene_inputs(scene):
 
 
 def _render(args: argparse.Namespace) -> int:
+    if args.print_scene is not None:
+        return _print_scene(args)
     from .film import OutputError, check_output, refuse_inputs
     from .geometry import prepare
     from .options import RenderOptions
@@ -482,6 +559,31 @@ def _diff(args: argparse.Namespace) -> int:
     return EXIT_OK if result.passed else EXIT_DIFFERENT
 
 
+@contextlib.contextmanager
+def _warnings_printed() -> Iterator[None]:
+    """Each :class:`~raycaster.errors.RaycasterWarning` printed as one line, ``warning: <message>``, on stderr.
+
+    Every one, each time (the library's default filter would show a repeated
+    message once); other warnings are shown as Python shows them.
+    """
+    import warnings
+
+    from .errors import RaycasterWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", RaycasterWarning)
+        shown = warnings.showwarning
+
+        def show(message, category, filename, lineno, file=None, line=None) -> None:
+            if issubclass(category, RaycasterWarning):
+                _quietly(lambda: print(f"warning: {message}", file=sys.stderr))
+            else:
+                shown(message, category, filename, lineno, file, line)
+
+        warnings.showwarning = show
+        yield
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns the exit status."""
     parser = build_parser()
@@ -499,9 +601,11 @@ def main(argv: list[str] | None = None) -> int:
                 previous[sig] = signal.getsignal(sig)
                 signal.signal(sig, _raise_stopped)
         if args.command == "render":
-            return _render(args)
+            with _warnings_printed():
+                return _render(args)
         if args.command == "probe":
-            return _probe(args)
+            with _warnings_printed():
+                return _probe(args)
         if args.command == "diff":
             return _diff(args)
         parser.error(f"unknown command {args.command!r}")

@@ -58,10 +58,8 @@ MIN_SHININESS = 1.0
 MAX_SHININESS = 1000.0
 #: A dielectric's reflectance at normal incidence, glTF's ``F0``.
 DIELECTRIC_F0 = 0.04
-#: When the file has no camera: vertical field of view and the direction, from
-#: the centre of the bounds, in which the eye is placed (in front, above, to the right).
+#: When the file has no camera: vertical field of view of the framed one (raycaster.framing).
 DEFAULT_FOV_DEG = 45.0
-DEFAULT_VIEW_DIRECTION = (0.5, 0.5, 1.0)
 #: When the file has no lights: a white directional headlight along the view,
 #: with a little ambient light.
 HEADLIGHT_INTENSITY = 1.0
@@ -828,18 +826,14 @@ def _pick_camera(gltf: GltfFile, nodes: list[NodeInstance], camera: int | str | 
     raise gltf.error("cameras", f"no camera {echo(repr(camera))} in the default scene (it has: {listed})")
 
 
-def default_camera(bounds: tuple[np.ndarray, np.ndarray] | None, aspect: float) -> Camera:
-    """A perspective camera that frames the bounds, seen from the front and above."""
-    if bounds is None:
+def default_camera(points: np.ndarray | None, aspect: float, *, view: str = "iso", up: str = "y") -> Camera:
+    """A perspective camera that frames the points (:func:`raycaster.framing.frame_points`), by default
+    from the ``iso`` view: in front, above and to the right."""
+    if points is None:
         return Camera(fov_deg=DEFAULT_FOV_DEG)
-    lo, hi = bounds
-    center = (lo + hi) / 2
-    radius = max(float(np.linalg.norm(hi - lo) / 2), 1e-9)
-    half_v = math.radians(DEFAULT_FOV_DEG) / 2
-    half = min(half_v, math.atan(math.tan(half_v) * aspect))
-    direction = np.asarray(DEFAULT_VIEW_DIRECTION) / np.linalg.norm(DEFAULT_VIEW_DIRECTION)
-    eye = center + direction * (radius / math.sin(half))
-    return Camera(eye=eye, look_at=center, up=(0.0, 1.0, 0.0), fov_deg=DEFAULT_FOV_DEG)
+    from .framing import fit_points, frame_points
+
+    return frame_points(fit_points(points), aspect, view=view, up=up, fov_deg=DEFAULT_FOV_DEG)
 
 
 def punctual_lights(gltf: GltfFile, nodes: list[NodeInstance]) -> list[Light]:
@@ -926,6 +920,8 @@ def load_gltf_scene(
     height: int | None = None,
     camera: int | str | None = None,
     require_triangles: bool = False,
+    view: str | None = None,
+    up: str = "y",
 ) -> Scene:
     """A whole scene from a glTF file: its meshes, camera and lights.
 
@@ -968,7 +964,7 @@ def load_gltf_scene(
     # validated once, and the renderer builds one BVH per shape object.
     cache: dict[int, tuple[Mesh, np.ndarray] | None] = {}
     objects = []
-    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    extents = []  # each instance's extreme points in world space, for the framing
     for inst in nodes:
         if "mesh" not in inst.node or not _invertible(inst.world):
             continue
@@ -979,16 +975,17 @@ def load_gltf_scene(
         if cache[index] is None:
             continue
         mesh, extremes = cache[index]
-        world_v = _world_vertices(gltf, inst, extremes)
-        lo, hi = np.minimum(lo, world_v.min(axis=0)), np.maximum(hi, world_v.max(axis=0))
+        extents.append(_world_vertices(gltf, inst, extremes))
         objects.append(SceneObject(mesh, material=None, transform=inst.world, name=inst.name))
     if require_triangles and not objects:
         # Rendering would give the background alone, with exit 0: as shape = "mesh" does, say why instead.
         raise gltf.error(*_why_nothing_to_render(gltf, nodes))
-    picked = _pick_camera(gltf, nodes, camera)
+    if view is not None and camera is not None:
+        raise SceneError(f"{gltf.label}: --view frames the meshes itself; give --camera or --view, not both")
+    picked = None if view is not None else _pick_camera(gltf, nodes, camera)
     if picked is None:
         w, h = image_size(None, width, height)
-        cam = default_camera((lo, hi) if objects else None, w / h)
+        cam = default_camera(np.vstack(extents) if objects else None, w / h, view=view or "iso", up=up)
     else:
         cam, aspect = _camera(gltf, *picked)
         w, h = image_size(aspect, width, height)

@@ -146,6 +146,13 @@ MAX_SCENE_BYTES = 64 * 1024 * 1024
 #: and is far beyond any scene anyone models.
 MAX_MAGNITUDE = 1e12
 
+#: Mesh files that :func:`load_scene` (and ``raycaster render``) frame as a whole scene.
+MESH_SCENE_SUFFIXES = (".obj", ".ply", ".stl", ".off")
+_SCENE_FILES = (
+    "scene files are .toml (TOML) and .gltf or .glb (glTF 2.0); mesh files "
+    f"({', '.join(MESH_SCENE_SUFFIXES)}) render directly"
+)
+
 _REQUIRED = object()  # the default of a key that must be given
 _ABSENT = object()  # what _Table._raw returns for an absent key that has a default
 _ORIGIN = (0.0, 0.0, 0.0)
@@ -162,7 +169,9 @@ def load_scene(path: str | os.PathLike) -> Scene:
     path : str or path-like
         The scene file. Relative mesh paths in it are relative to its directory.
         A path ending in ``.gltf`` or ``.glb`` is read by
-        :func:`raycaster.gltf.load_gltf_scene` (its meshes, camera and lights).
+        :func:`raycaster.gltf.load_gltf_scene` (its meshes, camera and lights);
+        a mesh file (``.obj``, ``.ply``, ``.stl``, ``.off``) becomes the scene of
+        :func:`raycaster.meshview.mesh_document` (framed, lit, shaded).
 
     Returns
     -------
@@ -182,10 +191,15 @@ def load_scene(path: str | os.PathLike) -> Scene:
     >>> load_scene(file).objects[0].shape.radius
     2.0
     """
-    if Path(path).suffix.lower() in (".gltf", ".glb"):
+    suffix = Path(path).suffix.lower()
+    if suffix in (".gltf", ".glb"):
         from .gltf import load_gltf_scene
 
         return load_gltf_scene(path)
+    if suffix in MESH_SCENE_SUFFIXES:
+        from .meshview import mesh_document
+
+        return mesh_document(path).scene()
     return parse_scene(read_document(path), path)
 
 
@@ -223,6 +237,9 @@ def read_document(path: str | os.PathLike) -> dict:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
+        if Path(path).suffix.lower() != ".toml":
+            # Most likely not meant as TOML at all (a .dae, a .txt): say what is read as a scene.
+            raise SceneError(f"{label}: not a scene file ({_SCENE_FILES}; read as TOML: {exc})") from None
         raise SceneError(f"{label}: invalid TOML: {exc}") from None
     except ValueError as exc:  # Python refuses to convert integers of more than 4300 digits
         raise SceneError(f"{label}: invalid TOML: {_too_many_digits(exc)}") from None

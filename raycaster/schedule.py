@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .diagnostics import ImageStats, render_warnings, warn
 from .errors import SceneError
 from .film import PASS_CHANNELS, Frame
 from .geometry import PreparedScene, prepare
@@ -30,6 +31,9 @@ from .integrator import _context, _render_band
 from .options import RenderOptions, resolve
 from .resources import check_render_memory
 from .scene import Scene
+
+#: The passes a PNG shows with exposure, which can clip to white.
+_COLOUR_PASSES = ("beauty", "ambient", "diffuse", "specular")
 
 
 def default_threads() -> int:
@@ -115,6 +119,11 @@ def render(
     >>> frame.color.shape  # doctest: +SKIP
     (48, 64, 3)
     """
+    return _render(scene, width, height, samples, threads, options, prepared, progress, cancel, out, exposure=0.0)
+
+
+def _render(scene, width, height, samples, threads, options, prepared, progress, cancel, out, *, exposure):
+    """:func:`render`, whose saturation warning is for a picture shown at ``exposure`` (None: no picture)."""
     start = time.perf_counter()
     options = options_for(options, prepared)
     width, height, samples, threads = render_settings(scene, prepared, width, height, samples, threads, options)
@@ -138,15 +147,19 @@ def render(
         return bands[i][1] - bands[i][0]
 
     done = 0
+    # render() says exposure 0: how write_image's PNG and a notebook (Frame._repr_png_) show it.
+    stats = ImageStats(exposure=exposure)
 
     def finished(i: int, rows: int) -> None:
         nonlocal done
         done += rows
+        stats.add(frame.rows(*bands[i]))  # on this thread, while the pool renders the next bands
         if progress:
             progress(done, height)
 
     _run_in_order(len(bands), work, finished, threads, cancel, ahead=len(bands))
     frame.metadata = frame_metadata(prepared, samples, threads, time.perf_counter() - start)
+    warn(render_warnings(prepared, stats), stacklevel=4)  # the caller of render (or render_to_file)
     return frame
 
 
@@ -163,14 +176,22 @@ def render_settings(
     """Width, height, samples and threads of a render: as given, or (None) the defaults.
 
     The defaults are the prepared scene's size, else the scene's ``[image]``, and
-    ``options.threads``, else all the cores. 0 is not "the default": it is an error, as any value below 1.
+    ``options.threads``, else all the cores. A width or a height alone gives the
+    other side from that size's aspect ratio (rounded, at least 1). 0 is not
+    "the default": it is an error, as any value below 1.
     Threads are capped at the number of bands, the most that can work at once,
     so that the EXR header and the CLI report the threads a render used.
     """
-    if width is None:
-        width = prepared.width if prepared else scene.image.width
-    if height is None:
-        height = prepared.height if prepared else scene.image.height
+    base_w, base_h = (prepared.width, prepared.height) if prepared else (scene.image.width, scene.image.height)
+    # One side alone keeps the scene's aspect, as for glTF and mesh files: the
+    # window is fixed by the camera (an orthographic window, a perspective fov
+    # across the height), so a changed aspect would crop or stretch the picture.
+    if width is not None and height is None:
+        height = max(1, round(_whole("width", width) * base_h / base_w))
+    elif height is not None and width is None:
+        width = max(1, round(_whole("height", height) * base_w / base_h))
+    width = base_w if width is None else width
+    height = base_h if height is None else height
     if samples is None:
         samples = scene.image.samples
     options = options or resolve(None)
@@ -321,10 +342,9 @@ def render_to_file(
     fmt = check_output(path, pass_name)  # before any work
     options = options_for(options, prepared)
     if fmt == "png" and pass_name == "depth":
-        frame = render(
-            scene, width, height, samples, threads, options=options, prepared=prepared, progress=progress,
-            cancel=cancel,
-        )  # fmt: skip
+        # The depth pass is scaled over the image, never clipped: no saturation to warn of.
+        frame = _render(scene, width, height, samples, threads, options, prepared, progress, cancel, None,
+                        exposure=None)  # fmt: skip
         return write_image(frame, path, exposure=exposure, pass_name=pass_name)
     width, height, samples, threads = render_settings(scene, prepared, width, height, samples, threads, options)
     check_render_memory(width, height, samples, threads=threads, band_pixels=options.band_pixels, streaming=True)
@@ -336,6 +356,8 @@ def render_to_file(
     # The header is written before the first band: the seconds are a placeholder
     # until the last band is in (StreamingEXR.set_late_attribute).
     metadata = frame_metadata(prepared, samples, threads, 0.0)
+    # An EXR is stored unclipped: only a PNG of a colour pass can blow out.
+    stats = ImageStats(exposure=exposure if fmt == "png" and pass_name in _COLOUR_PASSES else None)
 
     def work(i: int) -> Frame | None:
         if cancel.is_set():
@@ -357,10 +379,12 @@ def render_to_file(
 
         def finished(i: int, band: Frame) -> None:
             out.write_rows(bands[i][0], band)
+            stats.add(band)
             if progress:
                 progress(bands[i][1], height)
 
         _run_in_order(len(bands), work, finished, threads, cancel, ahead=2 * threads)
         if fmt == "exr":
             out.set_late_attribute("raycaster:render_seconds", round(time.perf_counter() - start, 6))
+    warn(render_warnings(prepared, stats), stacklevel=3)  # once the file is in place
     return final
