@@ -15,7 +15,8 @@ raised on a normal render (``tests/test_diagnostics.py`` renders every scene in
   or every visible material is black);
 - the camera is inside an object, whose back faces the image then shows;
 - the image is one colour throughout for another reason;
-- most covered pixels clip to white in the PNG, with the exposure that would fit them.
+- most covered pixels clip to white in the PNG at the default exposure, with the
+  exposure that would fit them (an exposure chosen by hand is not second-guessed).
 """
 
 from __future__ import annotations
@@ -42,13 +43,15 @@ class ImageStats:
 
     Parameters
     ----------
-    exposure : float or None
-        The exposure (EV) the picture is shown at; None for an EXR, which is
-        stored unclipped, so no saturation warning applies.
+    clipped : bool
+        Whether the image is shown clipped at the default exposure (a PNG
+        written at exposure 0, a frame in a notebook), so that a saturation
+        warning applies. An EXR is stored unclipped; an exposure chosen by hand
+        was chosen looking at the picture.
     """
 
-    def __init__(self, exposure: float | None = 0.0) -> None:
-        self.exposure = exposure
+    def __init__(self, clipped: bool = True) -> None:
+        self.clipped = clipped
         self.pixels = 0
         self.covered = 0
         self.color_min = np.full(3, np.inf)
@@ -72,9 +75,9 @@ class ImageStats:
         if n == 0:
             return
         self.covered += n
-        if self.exposure is None:
+        if not self.clipped:
             return
-        brightest = color[hit].max(axis=1).astype(np.float64) * 2.0 ** float(self.exposure)
+        brightest = color[hit].max(axis=1).astype(np.float64)
         self.over += int(np.count_nonzero(brightest > 1.0))
         positive = brightest[brightest > 0]
         with np.errstate(divide="ignore"):
@@ -89,7 +92,7 @@ class ImageStats:
         total = int(self.histogram.sum())
         k = int(np.searchsorted(np.cumsum(self.histogram), math.ceil(FIT_QUANTILE * total)))
         top_ev = _EV_LO + (k + 1) * (_EV_HI - _EV_LO) / _EV_BINS  # the bin's upper edge
-        return math.floor((float(self.exposure) - top_ev) * 10.0) / 10.0
+        return math.floor(-top_ev * 10.0) / 10.0
 
 
 def render_warnings(prep, stats: ImageStats) -> list[str]:
@@ -135,11 +138,10 @@ def render_warnings(prep, stats: ImageStats) -> list[str]:
             f"the image is one colour throughout (linear {_vec(stats.color_max)}): the view is filled by one "
             "evenly lit surface, or the object's outline misses every pixel centre"
         )
-    if stats.exposure is not None and stats.covered and stats.over > CLIP_FRACTION * stats.covered:
+    if stats.clipped and stats.covered and stats.over > CLIP_FRACTION * stats.covered:
         share = 100.0 * stats.over / stats.covered
-        at = f" at --exposure {stats.exposure:g}" if stats.exposure else ""
         messages.append(
-            f"{share:.0f}% of covered pixels are over 1{at} (white in the PNG); "
+            f"{share:.0f}% of covered pixels are over 1 (white in the PNG); "
             f"--exposure {stats.fitting_exposure():g} would fit them"
         )
     return messages

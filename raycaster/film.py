@@ -153,6 +153,18 @@ class Frame:
             for name, channels in PASS_CHANNELS
         })  # fmt: skip
 
+    def _repr_png_(self) -> bytes:
+        """The beauty as the 8-bit sRGB PNG :func:`write_image` writes: what a notebook shows for a frame."""
+        from .display import png_bytes
+
+        return png_bytes(self)
+
+    def show(self, passes=None, *, exposure: float = 0.0, **kwargs):
+        """The passes tiled with matplotlib, each labelled (:func:`raycaster.display.show`)."""
+        from .display import show
+
+        return show(self, passes, exposure=exposure, **kwargs)
+
     def map(self, fn) -> Frame:
         """A frame of ``fn(pass)`` for every pass (the metadata is shared)."""
         return Frame(**{name: fn(getattr(self, name)) for name, _ in PASS_CHANNELS}, metadata=self.metadata)

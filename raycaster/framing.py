@@ -122,12 +122,17 @@ def fit_points(vertices: np.ndarray) -> np.ndarray:
         return corners
     from scipy.spatial import ConvexHull, QhullError
 
-    try:
-        # Recentred and scaled to about 1, so that qhull's tolerances suit a mesh of any size or place.
-        scale = float(np.max(hi - lo))
-        return v[ConvexHull((v - (lo + hi) / 2) / scale).vertices]
-    except (QhullError, ValueError, ZeroDivisionError):
-        return corners  # flat (coplanar) or degenerate: qhull makes no 3D hull
+    scale = float(np.max(hi - lo))
+    if not scale > 0:
+        return corners
+    # Recentred and scaled to about 1, so that qhull's tolerances suit a mesh of any size or place.
+    unit = (v - (lo + hi) / 2) / scale
+    for options in (None, "QJ"):  # QJ (joggled input) makes a hull of a flat set too: its outline
+        try:
+            return v[ConvexHull(unit, qhull_options=options).vertices]
+        except (QhullError, ValueError):
+            continue
+    return corners
 
 
 def frame_points(

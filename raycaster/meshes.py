@@ -16,7 +16,7 @@ from .errors import SceneError
 from .meshcheck import check_mesh_file
 from .shapes import TriangleSet
 from .transform import transform_normals, transform_points
-from .triangles import _checked_triangles, assemble_triangles, smooth_normals_of_parts
+from .triangles import _checked_triangles, assemble_triangles, orient_to_normals, smooth_normals_of_parts
 
 _EYE = np.eye(4)
 
@@ -187,6 +187,8 @@ def _load_mesh(path: Path, normals: str, where: str) -> TriangleSet:
             n = np.zeros_like(vertices)
         elif normals == "auto" and file_normals is not None and file_normals.shape == vertices.shape:
             n = file_normals
+            # Shaded by the file's normals, as in a mesh viewer, whatever the winding (docs/shading.md).
+            faces = orient_to_normals(vertices, faces, n)
         else:
             n = None  # computed below, over every such part at once
         parts.append((vertices, faces, n, material))

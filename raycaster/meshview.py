@@ -144,7 +144,7 @@ def mesh_document(
         mesh = doc.scene(keep=False).objects[0].shape
     except SceneError as exc:
         # The user gave a mesh, not a scene file: the key path of the made-up table means nothing to them.
-        raise SceneError(str(exc).replace(f"{path}: objects[0].file: ", f"{path}: ", 1)) from None
+        raise SceneError(_as_mesh_message(str(exc), path, file)) from None
     tris = mesh.triangles
     try:
         camera = frame_points(fit_points(tris.vertices), w / h, view=view, up=up)
@@ -164,6 +164,14 @@ def mesh_document(
     order = ("image", "camera", "materials", "lights", "objects")
     doc.data = {key: doc.data[key] for key in order if key in doc.data}
     return doc
+
+
+def _as_mesh_message(message: str, path: Path, file: str) -> str:
+    """``path: what is wrong`` for an error in the made-up table: its key path, and the path said twice, taken out."""
+    rest = message.removeprefix(f"{path}: ").removeprefix("objects[0].file: ")
+    for name in (f"{path}: ", f"{file}: "):
+        rest = rest.removeprefix(name)
+    return f"{path}: {rest}"
 
 
 def scene_text(doc: SceneDocument, destination: str | os.PathLike | None = None) -> str:

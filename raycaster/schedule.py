@@ -148,7 +148,7 @@ def _render(scene, width, height, samples, threads, options, prepared, progress,
 
     done = 0
     # render() says exposure 0: how write_image's PNG and a notebook (Frame._repr_png_) show it.
-    stats = ImageStats(exposure=exposure)
+    stats = ImageStats(clipped=exposure == 0.0)
 
     def finished(i: int, rows: int) -> None:
         nonlocal done
@@ -159,7 +159,7 @@ def _render(scene, width, height, samples, threads, options, prepared, progress,
 
     _run_in_order(len(bands), work, finished, threads, cancel, ahead=len(bands))
     frame.metadata = frame_metadata(prepared, samples, threads, time.perf_counter() - start)
-    warn(render_warnings(prepared, stats), stacklevel=4)  # the caller of render (or render_to_file)
+    warn(render_warnings(prepared, stats), stacklevel=3)  # the caller of render (or render_to_file)
     return frame
 
 
@@ -356,8 +356,9 @@ def render_to_file(
     # The header is written before the first band: the seconds are a placeholder
     # until the last band is in (StreamingEXR.set_late_attribute).
     metadata = frame_metadata(prepared, samples, threads, 0.0)
-    # An EXR is stored unclipped: only a PNG of a colour pass can blow out.
-    stats = ImageStats(exposure=exposure if fmt == "png" and pass_name in _COLOUR_PASSES else None)
+    # An EXR is stored unclipped: only a PNG of a colour pass at the default exposure
+    # is warned of (one chosen by hand was chosen looking at the picture).
+    stats = ImageStats(clipped=fmt == "png" and pass_name in _COLOUR_PASSES and exposure == 0.0)
 
     def work(i: int) -> Frame | None:
         if cancel.is_set():
@@ -386,5 +387,5 @@ def render_to_file(
         _run_in_order(len(bands), work, finished, threads, cancel, ahead=2 * threads)
         if fmt == "exr":
             out.set_late_attribute("raycaster:render_seconds", round(time.perf_counter() - start, 6))
-    warn(render_warnings(prepared, stats), stacklevel=3)  # once the file is in place
+    warn(render_warnings(prepared, stats), stacklevel=2)  # once the file is in place
     return final

@@ -258,6 +258,49 @@ def _checked_triangles(vertices: np.ndarray, faces: np.ndarray, where: str) -> t
     return keep & unique, ids
 
 
+#: Faces per chunk when orienting a mesh to its normals: a (chunk, 3, 3) gather at a time.
+_ORIENT_CHUNK = 1 << 20
+
+
+def orient_to_normals(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """``faces``, with every triangle whose winding disagrees with the file's vertex normals turned round.
+
+    The renderer's two-sided rule trusts the winding: where the triangle's
+    winding normal faces away from the eye it turns both normals round. A file
+    whose normals (``vn``) face out but whose triangles are wound the other way
+    would then be shaded from behind, black under a light in front. Every mesh
+    viewer shades such a file by its normals, so the file's normals decide:
+    a triangle is turned round (two corners swapped) when the sum of its three
+    corner normals points against its winding normal. Swapping corners changes
+    no vertex, so per-vertex data (normals, UVs) stays as it is.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float
+    faces : (F, 3) int
+    normals : (V, 3) float
+        The file's vertex normals (any length; zero ones abstain).
+
+    Returns
+    -------
+    (F, 3) int
+        ``faces`` itself when no triangle disagrees, else a copy.
+    """
+    out = faces
+    for start in range(0, faces.shape[0], _ORIENT_CHUNK):
+        f = faces[start : start + _ORIENT_CHUNK]
+        p0, p1, p2 = vertices[f[:, 0]], vertices[f[:, 1]], vertices[f[:, 2]]
+        winding = _cross(p1 - p0, p2 - p0)
+        file_side = normals[f[:, 0]] + normals[f[:, 1]] + normals[f[:, 2]]
+        against = np.einsum("ij,ij->i", winding, file_side) < 0.0
+        if against.any():
+            if out is faces:
+                out = faces.copy()
+            rows = start + np.flatnonzero(against)
+            out[rows, 1], out[rows, 2] = faces[rows, 2], faces[rows, 1]
+    return out
+
+
 def assemble_triangles(parts: list, *, flat: bool) -> TriangleSet:
     """One :class:`TriangleSet` from the parts of a mesh file (OBJ groups, glTF primitives).
 
