@@ -71,7 +71,7 @@ def render(args: list[str]) -> float:
 
 
 def entry(title: str, scene: Path, png: str, extra: list[str], note: str = "") -> str:
-    rel_scene = scene.relative_to(ROOT).as_posix()
+    rel_scene = Path(os.path.relpath(scene, ROOT)).as_posix()
     args = [rel_scene, "-o", f"docs/gallery/{png}", *extra]
     cwd = os.getcwd()
     os.chdir(ROOT)  # the command, as printed, runs from the repository root
@@ -86,6 +86,48 @@ def entry(title: str, scene: Path, png: str, extra: list[str], note: str = "") -
         text += f"{note}\n\n"
     text += f"![{title}](gallery/{png})\n\n`{command}`  \n{seconds:.2f} s\n"
     return text
+
+
+#: Third-party meshes (not in the repository): rendered directly when the folder is there.
+SHARED = ROOT.parent / "shared" / "data"
+#: (title, file under SHARED, png, extra arguments, note) of the row of real meshes.
+MESHES = [
+    ("Stanford bunny (OBJ)", "stanford-bunny.obj", "mesh-bunny.png", [], "No materials: the neutral grey."),
+    ("Stanford dragon (PLY)", "dragon_vrip_res3.ply", "mesh-dragon.png", [], ""),
+    (
+        "Cornell box (OBJ with MTL), from the front",
+        "cornell-box/CornellBox-Original.obj",
+        "mesh-cornell-box.png",
+        ["--view", "front"],
+        "Its MTL's colours, lit by the default rig, not by its ceiling light (no emission in this model).",
+    ),
+    (
+        "Spot (OBJ), untextured",
+        "spot.obj",
+        "mesh-spot.png",
+        [],
+        "Its texture is not in the data folder, so it is the neutral grey.",
+    ),
+]
+
+
+def mesh_row() -> str:
+    """The row of real meshes, each rendered by ``raycaster render MESH`` with nothing else to say."""
+    text = (
+        "## Meshes rendered directly\n\n"
+        "`raycaster render FILE.obj|ply|stl|off` frames the whole mesh (from `--view`, default `iso`), "
+        "lights it with a key, a fill and an ambient light and shades it with the file's materials or a "
+        "neutral grey ([scene-format.md](scene-format.md#rendering-a-mesh-file-directly)). "
+        "The meshes are third-party files kept beside the repository in `../shared/data`.\n"
+    )
+    if not SHARED.is_dir():
+        return text + f"\n({SHARED} was absent when this page was made.)\n"
+    rows = []
+    for title, name, png, extra, note in MESHES:
+        path = SHARED / name
+        if path.is_file():
+            rows.append(entry(title, path, png, extra, note))
+    return text + "\n" + "\n".join(rows)
 
 
 def main() -> None:
@@ -126,7 +168,10 @@ def main() -> None:
     for scene in sorted(p for p in SCENES.iterdir() if p.suffix in SCENE_SUFFIXES):
         sections.append(entry(scene.name, scene, f"{scene.stem}.png", size_args(scene), describe(scene)))
 
+    sections.append(mesh_row())
+
     machine = f"{platform.system()} {platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}"
+    load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
     header = (
         "# Gallery\n\n"
         "Every scene in `scenes/`, and the panels of the lecture's two examples, rendered\n"
@@ -136,6 +181,8 @@ def main() -> None:
         "inside one warm Python process: from a shell, each command also pays Python's\n"
         "start-up and the imports, 0.74-0.94 s ([performance.md](performance.md#start-up-whole-processes)).\n"
         "Scenes wider than 480 pixels are rendered at 480 wide.\n"
+        f"Load average (1, 5, 15 min) when the run ended: {load}, on a machine shared with other jobs,\n"
+        "so the times are upper bounds.\n"
     )
     (DOCS / "gallery.md").write_text(header + "\n" + "\n".join(sections))
     print(f"wrote {DOCS / 'gallery.md'} and {len(list(OUT.glob('*.png')))} images", file=sys.stderr)

@@ -43,10 +43,10 @@ DEFAULT_WIDTH, DEFAULT_HEIGHT = 640, 480
 #: as ``(right, up, towards the eye)``; each light travels the opposite way.
 RIG = (
     {"name": "key", "toward": (-0.5, 0.7, 0.6), "diffuse": 0.8, "specular": 0.5},
-    {"name": "fill", "toward": (0.8, -0.1, 0.5), "diffuse": 0.3, "specular": 0.0},
+    {"name": "fill", "toward": (0.8, -0.1, 0.5), "diffuse": 0.2, "specular": 0.0},
 )
 #: The ambient light of the rig (``I_a``, grey).
-RIG_AMBIENT = 0.2
+RIG_AMBIENT = 0.1
 #: The material of a mesh whose file brings none.
 NEUTRAL = {"ambient": [0.7, 0.7, 0.7], "diffuse": [0.7, 0.7, 0.7], "specular": [0.25, 0.25, 0.25], "shininess": 32.0}
 
