@@ -105,8 +105,8 @@ MESHES = [
         "Spot (OBJ), untextured",
         "spot.obj",
         "mesh-spot.png",
-        [],
-        "Its texture is not in the data folder, so it is the neutral grey.",
+        ["--view", "back"],
+        "Its texture is not in the data folder, so it is the neutral grey; it faces -z, hence `--view back`.",
     ),
 ]
 
