@@ -405,10 +405,12 @@ def _quietly(close) -> None:
 def _too_large(args: argparse.Namespace, exc: Exception) -> Exception:
     """A render too large for memory, named by where its size came from: the file's keys or the flags."""
     from .errors import SceneError
+    from .parser import MESH_SCENE_SUFFIXES
 
-    gltf = Path(args.scene).suffix.lower() in (".gltf", ".glb")
+    # glTF and mesh files have no [image] table: their sizes are the defaults, or follow the other side.
+    no_table = Path(args.scene).suffix.lower() in (".gltf", ".glb", *MESH_SCENE_SUFFIXES)
     keys = [
-        f"--{key}" if getattr(args, key) else (f"the default {key} (--{key} sets it)" if gltf else f"image.{key}")
+        f"--{key}" if getattr(args, key) else (f"the default {key} (--{key} sets it)" if no_table else f"image.{key}")
         for key in ("width", "height", "samples")
     ]
     return SceneError(f"{args.scene}: {', '.join(keys)}: {exc.detail}")

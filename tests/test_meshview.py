@@ -281,3 +281,26 @@ def test_reversed_winding_is_shaded_by_the_file_normals(tmp_path):
     np.testing.assert_allclose(frame.diffuse, 0.4, rtol=1e-6)
     hit = raycaster.shade_ray(scene, scene.camera.eye, [0, 0, -1])
     np.testing.assert_allclose(hit.normal, [0, 0, 1], atol=1e-12)
+
+
+def test_a_gltf_file_without_a_camera_is_framed_by_the_same_fit(tmp_path):
+    from _gltf_build import GltfBuilder
+
+    v, f = ellipsoid((2.0, 1.0, 1.0), n=16)
+    b = GltfBuilder()
+    mesh = b.mesh(b.primitive(v.astype(np.float32), f.astype(np.uint32)))
+    b.node(mesh=mesh, translation=[1e4, 5.0, -3.0])  # placed by its node
+    b.node(mesh=mesh, translation=[1e4 + 6.0, 5.0, -3.0], scale=[0.5, 0.5, 0.5])  # and instanced, smaller
+    path = b.write(tmp_path / "two.gltf")
+    scene = raycaster.load_scene(path)
+    v32 = v.astype(np.float32).astype(np.float64)  # what the file holds
+    world = np.vstack([v32 + np.array([1e4, 5, -3]), 0.5 * v32 + np.array([1e4 + 6, 5, -3])])
+    frame = raycaster.render(scene, width=W, height=H)
+    check_framed(frame, scene.camera, world)
+    # --view frames it from that side instead (here with z up), as a mesh file.
+    from raycaster.gltf import load_gltf_scene
+
+    top = load_gltf_scene(path, width=W, height=H, view="top", up="z")
+    d = top.camera.eye - top.camera.look_at
+    np.testing.assert_allclose(d / np.linalg.norm(d), [0, 0, 1], atol=1e-12)
+    check_framed(raycaster.render(top), top.camera, world, fill=0.7)
