@@ -32,8 +32,10 @@ from .errors import RaycasterWarning
 CLIP_FRACTION = 0.5
 #: ... and suggest the exposure at which this fraction of them fit in [0, 1].
 FIT_QUANTILE = 0.99
-# The histogram of log2(brightest channel) over covered pixels, for that quantile.
-_EV_LO, _EV_HI, _EV_BINS = -64.0, 64.0, 2560  # 0.05 EV a bin
+#: One colour: every channel's range over the image at most this (linear).
+ONE_COLOUR = 1e-6
+# The histogram of log2(brightest channel) over the covered pixels over 1, for that quantile.
+_EV_HI, _EV_BINS = 64.0, 1280  # 0 to 64 EV, 0.05 EV a bin
 
 __all__ = ["ImageStats", "render_warnings", "warn"]
 
@@ -56,42 +58,58 @@ class ImageStats:
         self.covered = 0
         self.color_min = np.full(3, np.inf)
         self.color_max = np.full(3, -np.inf)
-        self.lit_max = 0.0  # the largest value of any of the three passes
-        self.over = 0  # covered pixels whose brightest channel clips at the exposure
-        self.histogram = np.zeros(_EV_BINS, np.int64)
+        self.varied = False  # the colour's range exceeds ONE_COLOUR: min and max need no more updates
+        self.lit_max = 0.0  # the largest value of any of the three passes (0 until one is lit)
+        self.over = 0  # covered pixels whose brightest channel is over 1
+        self.histogram = np.zeros(_EV_BINS, np.int64)  # log2 of those, from 0 EV up
 
     def add(self, band) -> None:
-        """Take in the pixels of a :class:`~raycaster.film.Frame` (a band of whole rows, or a whole frame)."""
+        """Take in the pixels of a :class:`~raycaster.film.Frame` (a band of whole rows, or a whole frame).
+
+        Each statistic stops being gathered once it can no longer lead to a
+        warning (the colour has varied, some pass is lit), and the brightness
+        histogram holds only pixels over 1 (the quantile the warning needs lies
+        there whenever it is given): a normal render pays for a few reductions
+        per band, not for every statistic.
+        """
         color = band.color.reshape(-1, 3)
         if color.shape[0] == 0:
             return
         self.pixels += color.shape[0]
-        self.color_min = np.minimum(self.color_min, color.min(axis=0))
-        self.color_max = np.maximum(self.color_max, color.max(axis=0))
-        self.lit_max = max(self.lit_max, float(band.ambient.max()), float(band.diffuse.max()),
-                           float(band.specular.max()))  # fmt: skip
+        top = float(color.max())
+        if not self.varied:
+            # Channel by channel: numpy's reduction over the 3-wide axis is ten times slower.
+            self.color_min = np.minimum(self.color_min, [color[:, k].min() for k in range(3)])
+            self.color_max = np.maximum(self.color_max, [color[:, k].max() for k in range(3)])
+            self.varied = bool(np.any(self.color_max - self.color_min > ONE_COLOUR))
+        if self.lit_max <= 0.0:
+            self.lit_max = max(float(band.ambient.max()), float(band.diffuse.max()), float(band.specular.max()))
         hit = band.alpha.reshape(-1) > 0
         n = int(np.count_nonzero(hit))
-        if n == 0:
-            return
         self.covered += n
-        if not self.clipped:
+        if n == 0 or not self.clipped or not top > 1.0:
             return
-        brightest = color[hit].max(axis=1).astype(np.float64)
-        self.over += int(np.count_nonzero(brightest > 1.0))
-        positive = brightest[brightest > 0]
-        with np.errstate(divide="ignore"):
-            ev = np.log2(positive)
-        counts, _ = np.histogram(np.clip(ev, _EV_LO, _EV_HI - 1e-9), bins=_EV_BINS, range=(_EV_LO, _EV_HI))
+        # The brightest channel of each covered pixel over 1 (written out: max over a
+        # 3-wide axis is slow in numpy).
+        brightest = np.maximum(np.maximum(color[:, 0], color[:, 1]), color[:, 2])
+        over = brightest[hit & (brightest > 1.0)].astype(np.float64)
+        self.over += over.size
+        counts, _ = np.histogram(np.minimum(np.log2(over), _EV_HI - 1e-9), bins=_EV_BINS, range=(0.0, _EV_HI))
         self.histogram += counts
-        # Black covered pixels fit at any exposure: the first bin holds them for the quantile.
-        self.histogram[0] += n - positive.size
 
     def fitting_exposure(self) -> float:
-        """The exposure (EV, rounded down to 0.1) at which :data:`FIT_QUANTILE` of the covered pixels fit."""
-        total = int(self.histogram.sum())
-        k = int(np.searchsorted(np.cumsum(self.histogram), math.ceil(FIT_QUANTILE * total)))
-        top_ev = _EV_LO + (k + 1) * (_EV_HI - _EV_LO) / _EV_BINS  # the bin's upper edge
+        """The exposure (EV, rounded down to 0.1) at which :data:`FIT_QUANTILE` of the covered pixels fit.
+
+        Only meaningful when more than ``1 - FIT_QUANTILE`` of them are over 1,
+        which the saturation warning ensures: the quantile then lies among
+        those the histogram holds.
+        """
+        within = self.covered - self.over  # at or below 1: they fit at any exposure <= 0
+        need = math.ceil(FIT_QUANTILE * self.covered) - within
+        if need <= 0:
+            return 0.0
+        k = int(np.searchsorted(np.cumsum(self.histogram), need))
+        top_ev = (k + 1) * _EV_HI / _EV_BINS  # the bin's upper edge
         return math.floor(-top_ev * 10.0) / 10.0
 
 
@@ -133,7 +151,7 @@ def render_warnings(prep, stats: ImageStats) -> list[str]:
             f"the camera (eye {_vec(scene.camera.eye)}) is inside {inside}: the image shows its inside, "
             "back faces lit as if they faced the camera"
         )
-    if not messages and stats.pixels > 1 and np.all(stats.color_max - stats.color_min <= 1e-6):
+    if not messages and stats.pixels > 1 and not stats.varied:
         messages.append(
             f"the image is one colour throughout (linear {_vec(stats.color_max)}): the view is filled by one "
             "evenly lit surface, or the object's outline misses every pixel centre"

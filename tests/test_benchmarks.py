@@ -172,3 +172,13 @@ def test_big_mesh_quick_times_both_processes_and_the_split(tmp_path):
     for step in ("trimesh load (`process=False`)", "checks (`validate_triangles`)", "smooth normals",
                  "prepare (our arrays, the BVH)", "render, into memory", "EXR write (`write_image`)"):  # fmt: skip
         assert value(rows[step][0]) >= 0, step
+
+
+def test_diagnostics_cost_quick_prints_both_timings(tmp_path):
+    out = run_script("diagnostics_cost.py", "--quick", cwd=tmp_path)
+    assert not NON_FINITE.search(out)
+    rows = [line.split() for line in out.splitlines()[1:] if line.strip()]
+    assert [row[0] for row in rows] == ["lecture.toml", "mesh.toml"]
+    for row in rows:
+        with_, without = value(row[-4]), value(row[-3])
+        assert with_ > 0 and without > 0
