@@ -127,7 +127,7 @@ def render_warnings(prep, stats: ImageStats) -> list[str]:
     if not scene.objects:
         return ["the scene has no objects: the image is the background alone"]
     if stats.covered == 0:
-        return [_nothing_in_view(scene)]
+        return [_nothing_in_view(prep)]
     messages = []
     emitting = [light for light in scene.lights if _intensity(light) > 0]
     if not scene.lights:
@@ -197,7 +197,8 @@ def _world_spheres(scene) -> list[tuple[np.ndarray, float]]:
     return spheres
 
 
-def _nothing_in_view(scene) -> str:
+def _nothing_in_view(prep) -> str:
+    scene = prep.scene
     camera = scene.camera
     _, _, w = camera.basis()
     spheres = _world_spheres(scene)
@@ -207,10 +208,32 @@ def _nothing_in_view(scene) -> str:
     behind = [float((center - camera.eye) @ -w) + radius <= 0.0 for center, radius in spheres]
     if camera.type == "perspective" and all(behind):
         return f"nothing is in view: {every} behind {where}; turn it round (camera.look_at)"
+    if _any_box_in_view(prep):
+        return (
+            f"nothing is hit, though {where} has an object in view: no pixel's ray meets it "
+            "(seen edge on, or thinner than a pixel); try another view or a larger image"
+        )
     lo = np.min([c - r for c, r in spheres], axis=0)
     hi = np.max([c + r for c, r in spheres], axis=0)
     them = "the object lies" if len(spheres) == 1 else f"the {len(spheres)} objects lie"
     return f"nothing is in view: {where} sees no object; {them} within {_vec(lo)} .. {_vec(hi)}"
+
+
+def _any_box_in_view(prep) -> bool:
+    """Whether the world box of some object's triangles projects onto the image (wholly in front of the eye)."""
+    camera = prep.scene.camera
+    for k in range(len(prep.scene.objects)):
+        faces = prep.faces[prep.offsets[k] : prep.offsets[k + 1]]
+        if faces.size == 0:
+            continue
+        v = prep.vertices[faces.ravel()]
+        lo, hi = v.min(axis=0), v.max(axis=0)
+        corners = np.array([(x, y, z) for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        world = corners @ prep.placement[k][:, :3].T + prep.placement[k][:, 3] + prep.origin
+        rect = camera.pixel_bounds(world.min(axis=0), world.max(axis=0), prep.width, prep.height, margin=0)
+        if rect is not None and rect[0] < rect[1] and rect[2] < rect[3]:
+            return True
+    return False
 
 
 def _directions() -> np.ndarray:

@@ -74,6 +74,16 @@ def test_nothing_in_view_says_whether_the_objects_are_behind():
     aside = messages(scene(camera={"eye": [0, 0, 5], "look_at": [5, 0, 5]}))
     assert len(aside) == 1 and "sees no object; the object lies within [-1, -1, -1] .. [1, 1, 1]" in aside[0]
     assert messages(scene(objects=[])) == ["the scene has no objects: the image is the background alone"]
+    # In view, but edge on: a square seen exactly along its plane, through no pixel centre's ray.
+    edge = messages(
+        scene(
+            camera={"eye": [0, 0, 5], "look_at": [0, 0, 0]},
+            objects=[{"shape": "plane", "point": [0, 0, 0], "normal": [0, 1, 0], "size": 2}],
+        ),
+        width=64,
+        height=48,  # an even number of rows: no row's centre lies in the plane y = 0
+    )
+    assert len(edge) == 1 and edge[0].startswith("nothing is hit, though the camera at [0, 0, 5] looking at [0, 0, 0]")
 
 
 def test_camera_inside_an_object():
