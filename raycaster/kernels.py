@@ -21,7 +21,8 @@ kernels do each stage in one loop that keeps a lane's values in registers:
   crease-preserving smooth normals of a mesh file without normals
   (:func:`raycaster.triangles._smooth_normals`), with ``edge_order``, its sort;
   ``position_ids`` and ``keep_triangles``, the grouping of vertex positions and
-  the degenerate and duplicate triangle checks (:func:`raycaster.triangles.validate_triangles`).
+  the degenerate and duplicate triangle checks (:func:`raycaster.triangles.validate_triangles`);
+  ``orient_to_normals``, a mesh's triangles turned to agree with its file normals.
 
 The loops themselves are in :mod:`raycaster.kernels_numba`.
 

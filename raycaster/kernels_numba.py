@@ -1046,3 +1046,38 @@ def keep_triangles(vertices, faces, ids, groups):
         if lo[order[x]] == lo[order[x - 1]] and rest[order[x]] == rest[order[x - 1]]:
             keep[order[x]] = False  # the first of its group is earlier in the order, and in the file
     return keep
+
+
+@jit
+def orient_to_normals(vertices, faces, normals, out):
+    """:func:`raycaster.triangles.orient_to_normals` in one pass: ``out`` = ``faces``, each face whose winding
+    normal points against the sum of its corner normals with its last two corners swapped.
+
+    Parameters
+    ----------
+    vertices, normals : (V, 3) float64
+    faces, out : (F, 3) int64
+        ``out`` may be ``faces`` itself.
+
+    Returns
+    -------
+    int
+        How many faces were turned round.
+    """
+    turned = 0
+    for f in range(faces.shape[0]):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        ax, ay, az = vertices[a, 0], vertices[a, 1], vertices[a, 2]
+        e1x, e1y, e1z = vertices[b, 0] - ax, vertices[b, 1] - ay, vertices[b, 2] - az
+        e2x, e2y, e2z = vertices[c, 0] - ax, vertices[c, 1] - ay, vertices[c, 2] - az
+        wx, wy, wz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
+        sx = normals[a, 0] + normals[b, 0] + normals[c, 0]
+        sy = normals[a, 1] + normals[b, 1] + normals[c, 1]
+        sz = normals[a, 2] + normals[b, 2] + normals[c, 2]
+        out[f, 0] = a
+        if wx * sx + wy * sy + wz * sz < 0.0:
+            out[f, 1], out[f, 2] = c, b
+            turned += 1
+        else:
+            out[f, 1], out[f, 2] = b, c
+    return turned

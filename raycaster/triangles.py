@@ -286,6 +286,17 @@ def orient_to_normals(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarr
     (F, 3) int
         ``faces`` itself when no triangle disagrees, else a copy.
     """
+    from . import kernels
+
+    kern = kernels.get()
+    if kern is not None and vertices.dtype == np.float64 and normals.dtype == np.float64:
+        # One pass, no (F, 3) temporaries: 1.7 s of numpy at 5.2 M faces (kernels_numba.orient_to_normals).
+        out = np.empty((faces.shape[0], 3), np.int64)
+        turned = kern.orient_to_normals(
+            np.ascontiguousarray(vertices), np.ascontiguousarray(faces, dtype=np.int64),
+            np.ascontiguousarray(normals), out,
+        )  # fmt: skip
+        return out.astype(faces.dtype, copy=False) if turned else faces
     out = faces
     for start in range(0, faces.shape[0], _ORIENT_CHUNK):
         f = faces[start : start + _ORIENT_CHUNK]

@@ -304,3 +304,22 @@ def test_a_gltf_file_without_a_camera_is_framed_by_the_same_fit(tmp_path):
     d = top.camera.eye - top.camera.look_at
     np.testing.assert_allclose(d / np.linalg.norm(d), [0, 0, 1], atol=1e-12)
     check_framed(raycaster.render(top), top.camera, world, fill=0.7)
+
+
+def test_orienting_to_the_normals_is_the_same_compiled_or_not(rng):
+    from raycaster import kernels, triangles
+
+    if kernels.get() is None:
+        pytest.skip("numba is off: only the numpy path runs")
+    v = rng.normal(size=(300, 3))
+    f = rng.integers(0, 300, size=(2000, 3))
+    n = rng.normal(size=(300, 3))
+    compiled = triangles.orient_to_normals(v, f, n)
+    # Independently: a face turns round exactly when its winding normal points against its summed normals.
+    winding = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    against = np.einsum("ij,ij->i", winding, n[f].sum(axis=1)) < 0
+    assert 0 < against.sum() < len(f)
+    np.testing.assert_array_equal(compiled[~against], f[~against])
+    np.testing.assert_array_equal(compiled[against], f[against][:, [0, 2, 1]])
+    numpy_only = triangles.orient_to_normals(v, f, n.astype(np.float32))  # float32 normals take the numpy path
+    np.testing.assert_array_equal(numpy_only, compiled)
