@@ -175,33 +175,37 @@ def _as_mesh_message(message: str, path: Path, file: str) -> str:
 
 
 def scene_text(doc: SceneDocument, destination: str | os.PathLike | None = None) -> str:
-    """``doc`` as TOML text, with mesh paths relative to ``destination``'s folder when it is given.
+    """``doc`` as TOML text, with mesh paths that mean the same files from where the text goes.
 
-    Printed to the terminal (no destination) the paths stay absolute, so the
-    text means the same scene wherever it is saved; written to a file, they are
-    relative to that file's folder (``os.path.relpath``), so a scene saved
-    beside the mesh moves with it.
+    Printed to the terminal (no destination) every mesh path is absolute, so
+    the text means the same scene wherever it is saved; written to a file, each
+    is relative to that file's folder (``os.path.relpath``), so a scene saved
+    beside the mesh moves with it. A relative path of ``doc`` is first taken
+    from ``doc``'s own folder, as the parser takes it.
     """
-    text_doc = doc
-    if destination is not None:
-        base = Path(destination).absolute().parent
-        data = {key: value for key, value in doc.data.items()}
-        objects = []
-        for obj in data.get("objects", []):
-            obj = dict(obj)
-            if obj.get("shape") == "mesh" and os.path.isabs(obj.get("file", "")):
+    source = Path() if doc.path is None else doc.path.parent
+    base = None if destination is None else Path(destination).absolute().parent
+    data = dict(doc.data)
+    objects = []
+    for obj in data.get("objects", []):
+        obj = dict(obj) if isinstance(obj, dict) else obj
+        if isinstance(obj, dict) and obj.get("shape") == "mesh" and isinstance(obj.get("file"), str):
+            file = Path(os.path.abspath(source / obj["file"]))
+            obj["file"] = str(file)
+            if base is not None:
                 try:
-                    obj["file"] = Path(os.path.relpath(obj["file"], base)).as_posix()
+                    obj["file"] = Path(os.path.relpath(file, base)).as_posix()
                 except ValueError:  # another drive (Windows): keep it absolute
                     pass
-            objects.append(obj)
-        if objects:
-            data["objects"] = objects
-        text_doc = SceneDocument(data, destination)
-    header = "# Written by raycaster render --print-scene: the scene it renders for this mesh.\n"
+        objects.append(obj)
+    if objects:
+        data["objects"] = objects
+    header = "# Written by raycaster render --print-scene: the scene it renders.\n"
     if doc.path is not None and doc.path.suffix.lower() in DIRECT_SUFFIXES:
-        header += f"# Mesh: {doc.path.name}. Camera framed from the view asked for; lights: key, fill, ambient.\n"
-    return header + compact_arrays(text_doc.to_toml())
+        header += (
+            f"# For the mesh {doc.path.name}: a camera framed from the view asked for, lights key, fill and ambient.\n"
+        )
+    return header + compact_arrays(SceneDocument(data, destination).to_toml())
 
 
 # An array of numbers as tomli-w writes it, one item per line.

@@ -323,3 +323,20 @@ def test_orienting_to_the_normals_is_the_same_compiled_or_not(rng):
     np.testing.assert_array_equal(compiled[against], f[against][:, [0, 2, 1]])
     numpy_only = triangles.orient_to_normals(v, f, n.astype(np.float32))  # float32 normals take the numpy path
     np.testing.assert_array_equal(numpy_only, compiled)
+
+
+def test_a_printed_toml_scene_keeps_its_mesh_paths_meaning_the_same_files(tmp_path):
+    # mesh.toml names meshes relative to scenes/; printed elsewhere, they must still be found.
+    source = SCENES / "mesh.toml"
+    direct = raycaster.render(raycaster.load_scene(source), width=W)
+    out = tmp_path / "sub" / "copy.toml"
+    out.parent.mkdir()
+    proc = run("render", str(source), "--print-scene", str(out), "--width", str(W), "-q")
+    assert proc.returncode == 0, proc.stderr
+    text = out.read_text()
+    assert "../" in text and 'file = "/' not in text
+    stdout = run("render", str(source), "--print-scene", "--width", str(W)).stdout
+    assert f'file = "{(SCENES / "meshes" / "torus.obj").resolve()}"' in stdout
+    frame = raycaster.render(raycaster.load_scene(out))
+    np.testing.assert_array_equal(frame.color, direct.color)
+    assert (frame.width, frame.height) == (W, round(W * 360 / 480))
