@@ -737,3 +737,28 @@ def test_ctrl_c_during_a_render_stops_it_and_exits_130_at_once():
     assert "Traceback" not in err and err.strip().splitlines()[-1] == "interrupted: the viewer has stopped", err
     assert stopped_in < 5, stopped_in  # the render was cancelled, not waited for
     assert answers and answers[0] in (503, "RemoteProtocolError", "ReadError"), answers
+
+
+def test_view_frames_a_mesh_file_as_render_does(capsys, tmp_path):
+    """``raycaster view torus.obj``: the scene the CLI frames for a mesh file, editable at its key paths."""
+    import httpx
+
+    mesh = SCENES / "meshes" / "torus.obj"
+    proc, url = _start_view(str(mesh), "--width", "96", "--height", "72", "--view", "front")
+    try:
+        with httpx.Client(base_url=url, timeout=60) as http:
+            data = http.get("/api/scene").json()
+            assert data["image"]["width"] == 96 and data["image"]["height"] == 72
+            assert data["objects"][0]["shape"] == "mesh"
+            got = http.get("/api/render")
+            assert got.status_code == 200
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(30)
+    out = tmp_path / "cli.png"
+    args = ["render", str(mesh), "-o", str(out), "--width", "96", "--height", "72", "--view", "front", "-q"]
+    status, _, err = run_cli(capsys, *args)
+    assert status == 0, err
+    theirs = png_pixels(out)
+    assert theirs.any()
+    np.testing.assert_array_equal(png_pixels(got.content), theirs)
