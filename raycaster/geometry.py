@@ -157,7 +157,7 @@ def shape_key(shape: Shape) -> tuple:
 
 @dataclass
 class _Tessellation:
-    shape: Shape  # kept so that the id in the key stays this shape's
+    shape: Shape  # kept alive, so that a mesh's id in the key stays this shape's
     triangles: TriangleSet
     _fits: bool | None = None
 
@@ -270,7 +270,10 @@ class SceneCache:
         tol = None if isinstance(obj.shape, Mesh) else object_tolerance(scene, obj, width, height)
         key = (skey, tol)
         hit = self._tessellations.get(key)
-        if hit is None or hit.shape is not obj.shape:
+        # No identity check: a primitive's key is its parameters (an equal one
+        # re-parsed is the same triangles), and a mesh's key holds the id of a
+        # shape the entry keeps alive, so that id cannot be reused meanwhile.
+        if hit is None:
             self.counts["tessellate"] += 1
             hit = _Tessellation(obj.shape, obj.shape.tessellate(tol if tol is not None else math.inf))
             self._tessellations[key] = hit

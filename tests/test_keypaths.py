@@ -74,7 +74,25 @@ def test_edited_scene_equals_the_file_with_the_value_written_in(tmp_path):
         assert np.array_equal(getattr(got, name), getattr(expected, name)), name
 
 
-def test_a_light_or_camera_edit_rebuilds_no_bvh():
+@pytest.mark.parametrize("file", ["scenes/mesh.toml", LECTURE])
+def test_a_light_or_material_edit_rebuilds_nothing(file):
+    doc = SceneDocument.from_file(file)
+    render(doc.scene())
+    before = dict(scene_cache(doc._last).counts)
+    render(
+        doc.scene(
+            {"lights[0].position": [2, 7, 4], "materials.shiny_5.shininess": 9}
+            if file == LECTURE
+            else {"lights[0].position": [2, 7, 4]}
+        )
+    )
+    after = dict(scene_cache(doc._last).counts)
+    # Primitives (the lecture's spheres) are re-parsed as new objects: their
+    # parameters, not their identity, find the tessellation.
+    assert after == before
+
+
+def test_a_camera_edit_rebuilds_no_bvh():
     doc = SceneDocument.from_file("scenes/mesh.toml")
     render(doc.scene())
     before = dict(scene_cache(doc._last).counts)
