@@ -44,6 +44,7 @@ from .options import RenderOptions
 from .parser import load_scene
 from .scene import ImageSettings, Scene, SceneObject
 from .schedule import render, render_to_file
+from .sequence import render_sequence
 from .shapes import Box, Cone, Cylinder, Mesh, Plane, Sphere
 from .single_ray import RayResult, shade_ray
 
@@ -71,6 +72,7 @@ __all__ = [
     "load_scene",
     "prepare",
     "render",
+    "render_sequence",
     "render_to_file",
     "shade_ray",
     "write_image",

@@ -95,6 +95,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
     r.add_argument("--camera", help="glTF only: which camera (index into cameras, or a camera or node name)")
+    from .cli_sequence import add_arguments as add_sequence_arguments
+
+    add_sequence_arguments(r, _positive_int, _finite_float)  # --sweep, --turntable, --scheduler, ...
 
     p = sub.add_parser("probe", help="print the shading of one pixel's ray, term by term")
     p.add_argument("scene", help="scene file (.toml, .gltf or .glb)")
@@ -354,6 +357,10 @@ def _scene_inputs(scene):
 
 
 def _render(args: argparse.Namespace) -> int:
+    from . import cli_sequence
+
+    if cli_sequence.wanted(args):
+        return cli_sequence.run(args)
     from .film import OutputError, check_output, refuse_inputs
     from .geometry import prepare
     from .options import RenderOptions

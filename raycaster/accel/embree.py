@@ -49,6 +49,8 @@ _QUALITY = {"low": capi.BUILD_QUALITY_LOW, "medium": capi.BUILD_QUALITY_MEDIUM, 
 
 _device_lock = threading.Lock()
 _device: capi.Device | None = None
+#: Embree's build threads for the device made next (``threads=N``); None is Embree's default, every hardware thread.
+_device_threads: int | None = None
 
 
 def device() -> capi.Device:
@@ -56,8 +58,30 @@ def device() -> capi.Device:
     global _device
     with _device_lock:
         if _device is None:
-            _device = capi.Device()
+            _device = capi.Device(_device_threads)
         return _device
+
+
+def set_build_threads(threads: int | None) -> bool:
+    """Embree's build threads (its ``threads=N`` device configuration) for this process.
+
+    A sequence's worker renders with the threads it is given and no more
+    (``docs/sequences.md``); Embree would otherwise build on every hardware
+    thread of the machine. It takes effect when the device is made, so call it
+    before the first render of the process.
+
+    Returns
+    -------
+    bool
+        False if the device was already made with other threads (it is kept:
+        the BVHs built on it belong to it).
+    """
+    global _device_threads
+    with _device_lock:
+        if _device is not None:
+            return threads == _device_threads
+        _device_threads = threads
+        return True
 
 
 def available() -> bool:
