@@ -110,7 +110,9 @@ def _check_workers(client: Client, threads: int | None) -> int:
         client.get_versions(check=True)
     except ValueError as exc:
         first = str(exc).strip().splitlines()[0]
-        raise seq.SequenceError(f"workers refused: their Dask or Python versions differ from this client's: {first}") from None
+        raise seq.SequenceError(
+            f"workers refused: their Dask or Python versions differ from this client's: {first}"
+        ) from None
     want_fp, want_canary = seq.fingerprint(), seq.canary_digest()
     addresses = list(client.scheduler_info()["workers"])
     futures = {
