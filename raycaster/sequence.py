@@ -473,7 +473,9 @@ def render_frame(digest: str, edits: Mapping[str, Any], suffix: str, settings: M
     Returns
     -------
     dict
-        ``data`` (bytes), ``seconds``, ``worker``, ``fingerprint``, ``canary``.
+        ``data`` (bytes), ``seconds``, ``worker``, ``fingerprint``, ``canary``, ``builds`` (the
+        worker's cumulative build counts: a BVH is built on a worker's first frame only, unless an edit
+        changes the geometry).
     """
     from .schedule import render_to_file
 
@@ -513,7 +515,15 @@ def render_frame(digest: str, edits: Mapping[str, Any], suffix: str, settings: M
         "worker": _worker_name(),
         "fingerprint": fingerprint(),
         "canary": canary,
+        "builds": _builds(scene),
     }
+
+
+def _builds(scene) -> dict[str, int]:
+    """What this process's document has built so far (cumulative): tessellations, BVHs, placements."""
+    from .geometry import scene_cache
+
+    return dict(scene_cache(scene).counts)
 
 
 # --- the client's side ----------------------------------------------------------------------------------------
@@ -768,7 +778,7 @@ def render_sequence(
     log = _Manifest(manifest)
     base = manifest.parent
 
-    def finished(plan: FramePlan, data_sha: str, seconds: float, worker: str) -> None:
+    def finished(plan: FramePlan, data_sha: str, seconds: float, worker: str, builds: dict | None = None) -> None:
         rec = {
             "job": job,
             "frame": plan.index,
@@ -779,6 +789,8 @@ def render_sequence(
             "worker": worker,
             "raycaster": __version__,
         }
+        if builds is not None:
+            rec["builds"] = builds
         if "angle" in plan.names:
             rec["angle"] = plan.names["angle"]
         log.append(rec)
@@ -836,4 +848,5 @@ def _run_sync(doc: SceneDocument, todo: list[FramePlan], settings: Mapping, fini
             options=settings["options"], cancel=cancel, pass_name=settings["pass_name"],
             exposure=settings["exposure"],
         )  # fmt: skip
-        finished(plan, sha256_file(plan.output), time.perf_counter() - t0, f"{socket.gethostname()}:{os.getpid()}")
+        where = f"{socket.gethostname()}:{os.getpid()}"
+        finished(plan, sha256_file(plan.output), time.perf_counter() - t0, where, _builds(scene))

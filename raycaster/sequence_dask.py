@@ -148,7 +148,7 @@ def run_on_dask(
     workers: int | None = None,
     timeout: float = 10.0,
 ) -> int:
-    """Render ``todo`` on Dask workers; ``finished(plan, sha256, seconds, worker)`` as each frame is written.
+    """Render ``todo`` on Dask workers; ``finished(plan, sha256, seconds, worker, builds)`` as each frame is written.
 
     Returns
     -------
@@ -204,7 +204,7 @@ def run_on_dask(
                     raise SceneError(res["error"])
                 _refuse_if_different(res["worker"], res["fingerprint"], res["canary"], want_fp, want_canary)
                 sha = seq.write_frame(plan.output, res["data"])
-                finished(plan, sha, res["seconds"], res["worker"])
+                finished(plan, sha, res["seconds"], res["worker"], res.get("builds"))
                 if cancel.is_set():
                     raise KeyboardInterrupt
         return n_workers

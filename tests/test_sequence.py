@@ -477,3 +477,77 @@ def test_default_falls_back_to_sync_with_a_warning(scene_dir, tmp_path, monkeypa
 def test_gltf_needs_a_toml_scene(tmp_path):
     with pytest.raises(SceneError, match="a glTF file has none"):
         seq.render_sequence(SCENES / "gltf-lights.gltf", {"materials.m.shininess": [1]}, str(tmp_path / "f{i}.png"))
+
+
+def test_a_worker_builds_the_bvh_once(scene_dir, tmp_path):
+    """A material sweep on one worker: every frame after the first finds the tessellations and BVHs built."""
+    from distributed import Client, LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+        with Client(cluster) as client:
+            recs = seq.render_sequence(
+                scene_dir / "scene" / "s.toml", {"materials.m.shininess": [1, 2, 3, 4]}, str(tmp_path / "f{i}.png"),
+                client=client, threads=1,
+            )  # fmt: skip
+    # (A re-parsed primitive is tessellated again, cheaply; its BVH, keyed by its parameters, is not rebuilt.)
+    builds = [(r["builds"]["bvh"], r["builds"]["geometry"], r["builds"]["place"]) for r in recs]
+    assert builds[0][0] == 2  # the sphere's and the mesh's
+    assert all(b == builds[0] for b in builds), builds
+    # The same in this process (sync), with the document's render cache handed from frame to frame.
+    recs = seq.render_sequence(
+        scene_dir / "scene" / "s.toml", {"lights[0].position": [[3, 4, 5], [1, 1, 1], [0, 5, 0]]},
+        str(tmp_path / "g{i}.png"), scheduler="sync",
+    )  # fmt: skip
+    assert all(r["builds"]["bvh"] == recs[0]["builds"]["bvh"] == 2 for r in recs)
+
+
+def _processes_with(mark: str) -> list[int]:
+    """Processes whose environment holds ``mark`` (the command's and every process it started)."""
+    found = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if mark.encode() in (d / "environ").read_bytes():
+                    found.append(int(d.name))
+            except OSError:
+                continue
+    return found
+
+
+@pytest.mark.skipif(not Path("/proc/self/environ").exists(), reason="needs /proc to find the workers")
+@pytest.mark.parametrize("scheduler", ["sync", "local"])
+def test_ctrl_c_cancels_and_leaves_only_whole_frames(scene_dir, tmp_path, scheduler):
+    import signal
+    import time
+    import uuid
+
+    out = tmp_path / "out"
+    out.mkdir()
+    mark = f"RAYCASTER_TEST_MARK={uuid.uuid4().hex}"
+    env = {**os.environ, "PYTHONPATH": str(ROOT), mark.split("=")[0]: mark.split("=")[1]}
+    cmd = [sys.executable, "-m", "raycaster.cli", "render", str(scene_dir / "scene" / "s.toml"), "--width", "400"]
+    cmd += ["--height", "300", "--sweep", "materials.m.shininess=1:100:80", "-o", str(out / "f{i:02d}.exr")]
+    cmd += ["--scheduler", scheduler, "--threads", "1"] + (["--workers", "2"] if scheduler == "local" else [])
+    proc = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, text=True)
+    manifest = out / "manifest.jsonl"
+    deadline = time.monotonic() + 90
+    while not (manifest.exists() and manifest.read_text().count("\n") >= 2) and time.monotonic() < deadline:
+        assert proc.poll() is None, proc.stderr.read()
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    try:
+        err = proc.communicate(timeout=60)[1]
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err
+    assert "interrupted: stopped;" in err and "Traceback" not in err, err
+    lines = [json.loads(x) for x in manifest.read_text().splitlines()]
+    frames = sorted(p.name for p in out.glob("f*.exr"))
+    assert 2 <= len(frames) < 80
+    # Every frame under its final name is whole: in the manifest, with its hash; no temporary file is left.
+    assert sorted(x["file"] for x in lines) == frames
+    for x in lines:
+        assert seq.sha256_file(out / x["file"]) == x["sha256"]
+    assert sorted(p.name for p in out.iterdir()) == sorted([*frames, "manifest.jsonl"])
+    time.sleep(1.0)
+    assert _processes_with(mark) == []  # the cluster's workers are gone too
