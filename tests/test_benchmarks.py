@@ -172,3 +172,17 @@ def test_big_mesh_quick_times_both_processes_and_the_split(tmp_path):
     for step in ("trimesh load (`process=False`)", "checks (`validate_triangles`)", "smooth normals",
                  "prepare (our arrays, the BVH)", "render, into memory", "EXR write (`write_image`)"):  # fmt: skip
         assert value(rows[step][0]) >= 0, step
+
+
+def test_sequences_quick_prints_every_table(tmp_path):
+    out = run_script("sequences.py", "--quick", cwd=tmp_path)
+    for heading in ("## 6 frames of a", "## Cost per frame beyond rendering", "## Modelled: a 1,000-frame job"):
+        assert heading in out, heading
+    assert not NON_FINITE.search(out), "a non-finite number was printed"
+    rows = table_rows(out)
+    hows = {r[1] for r in rows if r[0] in ("sweep", "turntable")}
+    assert {"sync", "local, 1 worker", "local, 2 workers", "loop: edit in place, render, write_image"} <= hows
+    for r in rows:
+        if r[0] in ("sweep", "turntable"):
+            assert value(r[4]) > 0, r  # frames per second, whole job
+    assert [r[0] for r in rows if r[0] in ("1", "2", "10", "100")] == ["1", "2", "10", "100"]
