@@ -132,7 +132,10 @@ def hand_loop_reload(scene_path: Path, out: Path, values) -> float:
 
 
 def render_time(scene_path: Path, threads: int, repeats: int, out: Path) -> float:
-    """Median seconds of a frame rendered and written (render_to_file), the scene prepared already."""
+    """Least seconds of a frame rendered and written (render_to_file), the scene prepared already.
+
+    The least of the repeats, not the median: other jobs on a shared machine only ever add time.
+    """
     scene = raycaster.load_scene(scene_path)
     raycaster.render_to_file(scene, out, threads=threads)  # prepare and warm up
     times = []
@@ -141,7 +144,33 @@ def render_time(scene_path: Path, threads: int, repeats: int, out: Path) -> floa
         t = time.perf_counter()
         raycaster.render_to_file(scene, out, threads=threads)
         times.append(time.perf_counter() - t)
-    return statistics.median(times)
+    return min(times)
+
+
+def worker_extra_time(scene_path: Path, repeats: int, out: Path) -> float:
+    """What a worker's frame function adds to render_to_file: payload look-up, edits, re-parse, temp file, read back.
+
+    Both run in this process, interleaved, on 1 thread; the least of each.
+    """
+    from raycaster.edits import SceneDocument
+
+    doc = SceneDocument.from_file(scene_path)
+    payload = seq.ScenePayload.build(doc, [doc.scene(keep=False)])
+    seq.install_payload(payload)
+    scene = raycaster.load_scene(scene_path)
+    settings = {"threads": 1}
+    seq.render_frame(payload.digest, {"materials.m.shininess": 3.0}, ".exr", settings)  # build once
+    raycaster.render_to_file(scene, out, threads=1)
+    worker, plain = [], []
+    for k in range(repeats):
+        t = time.perf_counter()
+        seq.render_frame(payload.digest, {"materials.m.shininess": 4.0 + k}, ".exr", settings)
+        worker.append(time.perf_counter() - t)
+        scene.materials["m"].shininess = 4.0 + k
+        t = time.perf_counter()
+        raycaster.render_to_file(scene, out, threads=1)
+        plain.append(time.perf_counter() - t)
+    return max(0.0, min(worker) - min(plain))
 
 
 def _noop(_i: int) -> int:
@@ -149,44 +178,49 @@ def _noop(_i: int) -> int:
 
 
 def _bytes_of(n: int, _i: int) -> bytes:
-    return os.urandom(n)
+    return os.urandom(n)  # like a zip-compressed EXR: nothing for Dask's compression to find
 
 
 def dask_costs(frame_bytes: int, tasks: int) -> dict:
-    """Per-task round trip of a no-op and of a frame's bytes on a local cluster of 1 process worker."""
+    """Per-task costs on a local cluster of 1 process worker: medians of one task at a time, and pipelined."""
     from distributed import Client, LocalCluster
+
+    def one_at_a_time(fn, *args, count):
+        times = []
+        for i in range(count):
+            t = time.perf_counter()
+            client.submit(fn, *args, i, pure=False).result()
+            times.append(time.perf_counter() - t)
+        return statistics.median(times)
 
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         with Client(cluster) as client:
             client.submit(_noop, -1).result()  # warm
-            t = time.perf_counter()
-            for i in range(tasks):  # one at a time: the latency a frame sees, not the pipelined rate
-                client.submit(_noop, i, pure=False).result()
-            noop = (time.perf_counter() - t) / tasks
+            noop = one_at_a_time(_noop, count=tasks)
             t = time.perf_counter()
             for f in client.map(_noop, range(tasks), pure=False):
                 f.result()
             piped = (time.perf_counter() - t) / tasks
-            t = time.perf_counter()
-            for i in range(tasks // 4):
-                client.submit(_bytes_of, frame_bytes, i, pure=False).result()
-            with_bytes = (time.perf_counter() - t) / (tasks // 4)
-            t = time.perf_counter()
-            for i in range(tasks // 4):
-                _bytes_of(frame_bytes, i)
-            make = (time.perf_counter() - t) / (tasks // 4)
-    return {"noop": noop, "pipelined": piped, "transfer": max(0.0, with_bytes - make - noop)}
+            with_bytes = one_at_a_time(_bytes_of, frame_bytes, count=max(10, tasks // 4))
+    make = []
+    for i in range(10):
+        t = time.perf_counter()
+        _bytes_of(frame_bytes, i)
+        make.append(time.perf_counter() - t)
+    return {"noop": noop, "pipelined": piped, "transfer": max(0.0, with_bytes - statistics.median(make) - noop)}
 
 
 def write_cost(folder: Path, data: bytes, repeats: int) -> float:
-    """The client's atomic write of one frame's bytes plus its manifest line."""
+    """The client's atomic write of one frame's bytes plus its manifest line (median)."""
     log = seq._Manifest(folder / "bench-manifest.jsonl")
-    t = time.perf_counter()
+    times = []
     for k in range(repeats):
+        t = time.perf_counter()
         sha = seq.write_frame(folder / f"w{k % 4}.exr", data)
         log.append({"frame": k, "sha256": sha})
+        times.append(time.perf_counter() - t)
     log.close()
-    return (time.perf_counter() - t) / repeats
+    return statistics.median(times)
 
 
 def load() -> str:
@@ -250,8 +284,8 @@ def main(argv: list[str] | None = None) -> None:
         write = write_cost(folder, sample, 10 if quick else 40)
         r1 = render_time(scene, 1, 3 if quick else 5, folder / "rt1.exr")
         r2 = render_time(scene, 2, 3 if quick else 5, folder / "rt2.exr")
-        w1, w2 = results[("sweep", "local, 1 worker")], results[("sweep", "local, 2 workers")]
-        worker_extra = max(0.0, w1["worker_seconds"] - r2)
+        w2 = results[("sweep", "local, 2 workers")]
+        worker_extra = worker_extra_time(scene, 3 if quick else 7, folder / "we.exr")
         print(f"## Cost per frame beyond rendering ({width}x{height} EXR, {frame_bytes / 1e6:.2f} MB a frame)\n")
         print("| cost | seconds per frame | how measured |")
         print("| --- | --- | --- |")
@@ -264,9 +298,9 @@ def main(argv: list[str] | None = None) -> None:
         print(f"| client: atomic write + manifest line | {write:.4f} | write_frame + fsync'd line, median of runs |")
         print(
             f"| worker: edits, re-parse, temp file, read back | {worker_extra:.4f} | "
-            f"1 worker's median seconds ({w1['worker_seconds']:.4f}) less a 2-thread render |"
+            "render_frame less render_to_file, 1 thread, in this process, least of runs |"
         )
-        print(f"| render and encode, 1 thread | {r1:.4f} | render_to_file, scene prepared |")
+        print(f"| render and encode, 1 thread | {r1:.4f} | render_to_file, scene prepared, least of runs |")
         print(f"| render and encode, 2 threads | {r2:.4f} | the same |")
         startup = w2["first"] - w2["worker_seconds"]
         print(

@@ -88,10 +88,25 @@ def entry(title: str, scene: Path, png: str, extra: list[str], note: str = "") -
     return text
 
 
+def sequence_entry(title: str, args: list[str], sheet: str, note: str) -> str:
+    """A sequence's one command (``--sweep``, ``--contact-sheet``), its contact sheet and its time."""
+    cwd = os.getcwd()
+    os.chdir(ROOT)
+    try:
+        seconds = render([*args, "--contact-sheet", f"docs/gallery/{sheet}"])
+    finally:
+        os.chdir(cwd)
+    print(f"{sheet}: {seconds:.2f} s", file=sys.stderr)
+    shown = " ".join(a if " " not in a and "{" not in a else f"'{a}'" for a in args)
+    command = f"raycaster render {shown} --contact-sheet docs/gallery/{sheet}"
+    return f"### {title}\n\n{note}\n\n![{title}](gallery/{sheet})\n\n`{command}`  \n{seconds:.2f} s\n"
+
+
 def main() -> None:
     OUT.mkdir(exist_ok=True)
-    for old in OUT.glob("*.png"):
+    for old in [*OUT.glob("*.png"), *(OUT / "alpha").glob("*")]:
         old.unlink()
+    (OUT / "alpha").mkdir(exist_ok=True)
     render([str(SCENES / "lecture.toml"), "-o", str(OUT / "warmup.png"), "--width", "32", "--height", "12"])
     (OUT / "warmup.png").unlink()
 
@@ -121,6 +136,26 @@ def main() -> None:
         sections.append(entry(label, passes, f"lecture-figure2-{name}.png", extra))
     for name, label in [("normal", "Normals, as 0.5 n + 0.5"), ("depth", "Depth, near white to far grey")]:
         sections.append(entry(label, passes, f"lecture-figure2-{name}.png", ["--pass", name]))
+    sections.append(
+        sequence_entry(
+            "The alpha series: shininess 1, 5, 20, 50, 100",
+            [
+                "scenes/lecture-passes.toml",
+                "--sweep",
+                "materials.clay.shininess=[1, 5, 20, 50, 100]",
+                "-o",
+                "docs/gallery/alpha/alpha_{i}_{shininess}.png",
+                "--scheduler",
+                "sync",
+            ],
+            "alpha-series.png",
+            "The lecture's specular exponent swept over one object as one sequence "
+            "([sequences.md](sequences.md)): five frames in `docs/gallery/alpha/` with their `manifest.jsonl`, "
+            "and the contact sheet below, each tile labelled with its value. `--scheduler sync` renders them "
+            "in this process; the default for several frames, `local`, would first start a Dask cluster "
+            "(a few seconds), which five small frames do not repay.",
+        )
+    )
 
     sections.append("## Every scene in `scenes/`\n")
     for scene in sorted(p for p in SCENES.iterdir() if p.suffix in SCENE_SUFFIXES):

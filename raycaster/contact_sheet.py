@@ -63,7 +63,7 @@ def write_contact_sheet(
     labels : sequence of str
         One caption per frame.
     columns : int, optional
-        Default: about square (``ceil(sqrt(n))``).
+        Default: one row for up to 6 frames, else about square (``ceil(sqrt(n))``).
     tile_width : int
         Pixels across one frame on the sheet (its height keeps the aspect ratio).
     pass_name : str
@@ -77,7 +77,8 @@ def write_contact_sheet(
 
     images = [Image.fromarray(read_display(f)) for f in frames]
     n = len(images)
-    cols = columns or max(1, math.ceil(math.sqrt(n)))
+    # A short series (the lecture's five shininess values) reads best as one row.
+    cols = columns or (n if n <= 6 else math.ceil(math.sqrt(n)))
     rows = math.ceil(n / cols)
     w0, h0 = images[0].size
     tw = min(tile_width, w0) if w0 > 0 else tile_width

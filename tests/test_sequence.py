@@ -441,8 +441,8 @@ def test_contact_sheet_tiles_the_frames(scene_dir, tmp_path, capsys):
     args = ["render", str(scene_dir / "scene" / "s.toml"), "--sweep", "materials.m.shininess=[1, 5, 20, 50, 100]"]
     assert main([*args, "-o", str(out / "a{i}.exr"), "--scheduler", "sync", "--contact-sheet", str(sheet)]) == 0
     img = np.asarray(Image.open(sheet).convert("RGB"))
-    # 5 frames: 3 columns, 2 rows of 48x36 tiles with 18 px captions and 4 px gaps.
-    assert img.shape == (2 * (36 + 18 + 4) + 4, 3 * (48 + 4) + 4, 3)
+    # 5 frames: one row of 48x36 tiles with 18 px captions and 4 px gaps.
+    assert img.shape == (36 + 18 + 4 + 4, 5 * (48 + 4) + 4, 3)
     # The first tile is the first frame, shown as its beauty over the background, sRGB-encoded.
     from raycaster.contact_sheet import read_display
 
