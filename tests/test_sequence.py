@@ -551,3 +551,51 @@ def test_ctrl_c_cancels_and_leaves_only_whole_frames(scene_dir, tmp_path, schedu
     assert sorted(p.name for p in out.iterdir()) == sorted([*frames, "manifest.jsonl"])
     time.sleep(1.0)
     assert _processes_with(mark) == []  # the cluster's workers are gone too
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.skipif(not Path("/proc/self/environ").exists(), reason="needs /proc to find the workers")
+def test_a_running_scheduler_over_tcp(scene_dir, tmp_path, capsys):
+    """``dask scheduler`` and ``dask worker`` started on loopback, as a user would; frames equal the single renders."""
+    import time
+    import uuid
+
+    dask_cmd = Path(sys.executable).with_name("dask")
+    if not dask_cmd.exists():
+        pytest.skip("the dask command is not installed beside this Python")
+    port = _free_port()
+    mark = uuid.uuid4().hex
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "RAYCASTER_TEST_MARK": mark}
+    address = f"tcp://127.0.0.1:{port}"
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "env": env}
+    procs = [subprocess.Popen([str(dask_cmd), "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                               "--dashboard-address", ":0"], **quiet)]  # fmt: skip
+    try:
+        procs.append(subprocess.Popen([str(dask_cmd), "worker", address, "--nthreads", "1", "--no-dashboard"], **quiet))
+        out = tmp_path / "out"
+        out.mkdir()
+        args = ["render", str(scene_dir / "scene" / "s.toml"), "--turntable", "3", "-o", str(out / "t{i}.png")]
+        assert main([*args, "--scheduler", address, "--timeout", "60", "--threads", "1"]) == 0
+        assert "3 frames (3 rendered)" in capsys.readouterr().err
+        for k, rec in enumerate(json.loads(x) for x in (out / "manifest.jsonl").read_text().splitlines()):
+            eye, up = rec["values"]["camera.eye"], rec["values"]["camera.up"]
+            ref = single_render(tmp_path, scene_dir, tmp_path / f"tt{rec['frame']}.png", eye=eye, up=up)
+            assert (out / rec["file"]).read_bytes() == ref.read_bytes(), k
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    deadline = time.monotonic() + 20
+    while _processes_with(mark) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert _processes_with(mark) == []
