@@ -2,7 +2,8 @@
 
 Run from anywhere::
 
-    python docs/make_gallery.py
+    python docs/make_gallery.py                  # the whole page
+    python docs/make_gallery.py --alpha-series   # only the alpha series (a sequence), its section replaced
 
 Each image is made by running the ``raycaster render`` command printed under it
 (in this process, through :func:`raycaster.cli.main`), and the time given is that
@@ -99,14 +100,60 @@ def sequence_entry(title: str, args: list[str], sheet: str, note: str) -> str:
     print(f"{sheet}: {seconds:.2f} s", file=sys.stderr)
     shown = " ".join(a if " " not in a and "{" not in a else f"'{a}'" for a in args)
     command = f"raycaster render {shown} --contact-sheet docs/gallery/{sheet}"
-    return f"### {title}\n\n{note}\n\n![{title}](gallery/{sheet})\n\n`{command}`  \n{seconds:.2f} s\n"
+    load = os.getloadavg()[0]
+    when = f"{seconds:.2f} s (the load average at {load:.1f} on {os.cpu_count()} CPUs as it ran)"
+    return f"### {title}\n\n{note}\n\n![{title}](gallery/{sheet})\n\n`{command}`  \n{when}\n"
+
+
+def alpha_series() -> str:
+    """The lecture's alpha series as one sequence command: its frames, contact sheet and time."""
+    for old in (OUT / "alpha").glob("*"):
+        old.unlink()
+    (OUT / "alpha").mkdir(parents=True, exist_ok=True)
+    return sequence_entry(
+        "The alpha series: shininess 1, 5, 20, 50, 100",
+        [
+            "scenes/lecture-passes.toml",
+            "--sweep",
+            "materials.clay.shininess=[1, 5, 20, 50, 100]",
+            "-o",
+            "docs/gallery/alpha/alpha_{i}_{shininess}.png",
+            "--scheduler",
+            "sync",
+        ],
+        "alpha-series.png",
+        "The lecture's specular exponent swept over one object as one sequence "
+        "([sequences.md](sequences.md)): five frames in `docs/gallery/alpha/` with their `manifest.jsonl`, "
+        "and the contact sheet below, each tile labelled with its value. `--scheduler sync` renders them "
+        "in this process; the default for several frames, `local`, would first start a Dask cluster "
+        "(a few seconds), which five small frames do not repay.",
+    )
+
+
+def only_alpha_series() -> None:
+    """``--alpha-series``: render that entry alone and replace its section of gallery.md, leaving the rest."""
+    render([str(SCENES / "lecture.toml"), "-o", str(OUT / "warmup.png"), "--width", "32", "--height", "12"])
+    (OUT / "warmup.png").unlink()
+    page = (DOCS / "gallery.md").read_text()
+    text = alpha_series()
+    head = "### The alpha series"
+    if head in page:
+        a = page.index(head)
+        b = min(i for i in (page.find("\n## ", a), page.find("\n### ", a + 1), len(page)) if i >= 0)
+        page = page[:a] + text + page[b:]
+    else:
+        at = page.index("## Every scene in `scenes/`")
+        page = page[:at] + text + "\n" + page[at:]
+    (DOCS / "gallery.md").write_text(page)
 
 
 def main() -> None:
+    if "--alpha-series" in sys.argv[1:]:
+        only_alpha_series()
+        return
     OUT.mkdir(exist_ok=True)
-    for old in [*OUT.glob("*.png"), *(OUT / "alpha").glob("*")]:
+    for old in OUT.glob("*.png"):
         old.unlink()
-    (OUT / "alpha").mkdir(exist_ok=True)
     render([str(SCENES / "lecture.toml"), "-o", str(OUT / "warmup.png"), "--width", "32", "--height", "12"])
     (OUT / "warmup.png").unlink()
 
@@ -136,26 +183,7 @@ def main() -> None:
         sections.append(entry(label, passes, f"lecture-figure2-{name}.png", extra))
     for name, label in [("normal", "Normals, as 0.5 n + 0.5"), ("depth", "Depth, near white to far grey")]:
         sections.append(entry(label, passes, f"lecture-figure2-{name}.png", ["--pass", name]))
-    sections.append(
-        sequence_entry(
-            "The alpha series: shininess 1, 5, 20, 50, 100",
-            [
-                "scenes/lecture-passes.toml",
-                "--sweep",
-                "materials.clay.shininess=[1, 5, 20, 50, 100]",
-                "-o",
-                "docs/gallery/alpha/alpha_{i}_{shininess}.png",
-                "--scheduler",
-                "sync",
-            ],
-            "alpha-series.png",
-            "The lecture's specular exponent swept over one object as one sequence "
-            "([sequences.md](sequences.md)): five frames in `docs/gallery/alpha/` with their `manifest.jsonl`, "
-            "and the contact sheet below, each tile labelled with its value. `--scheduler sync` renders them "
-            "in this process; the default for several frames, `local`, would first start a Dask cluster "
-            "(a few seconds), which five small frames do not repay.",
-        )
-    )
+    sections.append(alpha_series())
 
     sections.append("## Every scene in `scenes/`\n")
     for scene in sorted(p for p in SCENES.iterdir() if p.suffix in SCENE_SUFFIXES):
