@@ -747,6 +747,12 @@ def render_sequence(
     if contact_sheet is not None:
         from .film import _directory
 
+        try:
+            import PIL  # noqa: F401
+        except ImportError:
+            raise OutputError(
+                "--contact-sheet: needs Pillow, which is not installed (pip install 'raycaster[sheet]')"
+            ) from None
         if Path(contact_sheet).suffix.lower() != ".png":
             raise OutputError(f"--contact-sheet {contact_sheet}: the contact sheet is a .png")
         if not _directory(Path(contact_sheet)).is_dir():
