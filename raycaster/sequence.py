@@ -343,14 +343,28 @@ _PAYLOADS: dict[str, ScenePayload] = {}
 _FILES_LOCK = threading.Lock()
 #: digest -> the private folder holding that payload's files (written once per process).
 _ROOTS: dict[str, Path] = {}
-#: Per thread: digest -> SceneDocument (a document is for one sequence of edits at a time).
-_DOCS = threading.local()
+#: (digest, thread id) -> SceneDocument: one per worker thread (a document is for one sequence of edits at a
+#: time), dropped with its payload (:func:`uninstall_payload`) so a long-lived worker does not keep old scenes.
+_DOCS: dict[tuple[str, int], SceneDocument] = {}
 _CONFIGURED: dict[str, Any] = {}
 
 
 def install_payload(payload: ScenePayload) -> None:
     """Make ``payload`` known to this process (what the worker plugin does on each worker)."""
     _PAYLOADS.setdefault(payload.digest, payload)
+
+
+def uninstall_payload(digest: str) -> None:
+    """Forget a payload: its documents (meshes, BVHs) and its folder of files."""
+    import shutil
+
+    with _FILES_LOCK:
+        _PAYLOADS.pop(digest, None)
+        for key in [k for k in _DOCS if k[0] == digest]:
+            del _DOCS[key]
+        root = _ROOTS.pop(digest, None)
+    if root is not None:
+        shutil.rmtree(root, ignore_errors=True)
 
 
 def _root(payload: ScenePayload) -> Path:
@@ -367,15 +381,13 @@ def _root(payload: ScenePayload) -> Path:
 
 
 def _document(payload: ScenePayload) -> tuple[SceneDocument, Path]:
-    docs = getattr(_DOCS, "docs", None)
-    if docs is None:
-        docs = _DOCS.docs = {}
     root = _root(payload)
-    doc = docs.get(payload.digest)
+    key = (payload.digest, threading.get_ident())
+    doc = _DOCS.get(key)
     if doc is None:
         name = Path(payload.scene_path).name if payload.scene_path else "scene.toml"
         path = _mirror(root, os.path.join(payload.base, name))
-        doc = docs[payload.digest] = SceneDocument(_localise(payload.data, root), path)
+        doc = _DOCS[key] = SceneDocument(_localise(payload.data, root), path)
     return doc, root
 
 
@@ -810,7 +822,9 @@ def render_sequence(
         progress(len(records), len(plans))
     n_workers = 1
     try:
-        if client is None and scheduler == "sync":
+        if not todo:
+            pass  # all done already (resume): no cluster to start
+        elif client is None and scheduler == "sync":
             _run_sync(doc, todo, settings, finished, cancel)
         else:
             from .sequence_dask import run_on_dask

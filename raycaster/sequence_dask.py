@@ -52,12 +52,7 @@ class _PayloadPlugin(WorkerPlugin):
         seq.install_payload(self.payload)
 
     def teardown(self, worker) -> None:
-        import shutil
-
-        seq._PAYLOADS.pop(self.payload.digest, None)
-        root = seq._ROOTS.pop(self.payload.digest, None)
-        if root is not None:
-            shutil.rmtree(root, ignore_errors=True)
+        seq.uninstall_payload(self.payload.digest)
 
 
 def _check_worker(threads: int | None) -> tuple[dict, str]:

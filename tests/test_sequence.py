@@ -351,7 +351,7 @@ def test_workers_need_no_shared_disk(scene_dir, tmp_path):
     try:
         res = seq.render_frame(payload.digest, {"materials.m.shininess": 7}, ".png", {"threads": 1})
     finally:
-        seq._PAYLOADS.pop(payload.digest, None)
+        seq.uninstall_payload(payload.digest)
     assert res["data"] == ref.read_bytes()
     assert res["fingerprint"] == seq.fingerprint() and res["canary"] == seq.canary_digest()
 
