@@ -29,7 +29,6 @@ import json
 import math
 import os
 import platform
-import socket
 import string
 import tempfile
 import threading
@@ -470,7 +469,7 @@ def _worker_name() -> str:
 
         return get_worker().address
     except (ImportError, ValueError):
-        return f"{socket.gethostname()}:{os.getpid()}"
+        return f"{platform.node()}:{os.getpid()}"
 
 
 def render_frame(digest: str, edits: Mapping[str, Any], suffix: str, settings: Mapping[str, Any]) -> dict:
@@ -868,5 +867,5 @@ def _run_sync(doc: SceneDocument, todo: list[FramePlan], settings: Mapping, fini
             options=settings["options"], cancel=cancel, pass_name=settings["pass_name"],
             exposure=settings["exposure"],
         )  # fmt: skip
-        where = f"{socket.gethostname()}:{os.getpid()}"
+        where = f"{platform.node()}:{os.getpid()}"
         finished(plan, sha256_file(plan.output), time.perf_counter() - t0, where, _builds(scene))

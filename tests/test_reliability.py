@@ -39,9 +39,11 @@ FORBIDDEN_MODULES |= {"urllib.request", "dill", "cloudpickle", "joblib"}
 def _library_files() -> list[Path]:
     # cli_startup.py is the command's own first step (its stop-signal handler
     # ends the process), a module apart only so that it can run before the
-    # library's imports: it is part of the command, as cli.py is.
+    # library's imports: it is part of the command, as cli.py is; so is
+    # cli_sequence.py, the render command's sequence options (its progress bar and summary line).
     # Subpackages too (raycaster/accel/).
-    return sorted(p for p in PACKAGE.rglob("*.py") if p.name not in ("cli.py", "cli_startup.py"))
+    command = ("cli.py", "cli_startup.py", "cli_sequence.py")
+    return sorted(p for p in PACKAGE.rglob("*.py") if p.name not in command)
 
 
 def _problems(tree: ast.AST) -> list[str]:
