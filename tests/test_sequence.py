@@ -599,3 +599,30 @@ def test_a_running_scheduler_over_tcp(scene_dir, tmp_path, capsys):
     while _processes_with(mark) and time.monotonic() < deadline:
         time.sleep(0.2)
     assert _processes_with(mark) == []
+
+
+def test_geometry_sweeps_are_the_single_renders(scene_dir, tmp_path):
+    """Sweeps that rebuild geometry: the tessellation tolerance (the sphere) and an object's transform (the mesh)."""
+    out = tmp_path / "out"
+    out.mkdir()
+    tolerances = [0.25, 2.0]
+    moves = [[1.1, -0.3, 0.2], [-1.0, 0.4, 0.0]]
+    sweeps = [
+        ("image.tessellation_tolerance", tolerances),
+        ("objects[1].transform", [{"translate": m} for m in moves]),
+    ]
+    recs = seq.render_sequence(scene_dir / "scene" / "s.toml", sweeps, str(out / "g{i}.png"), scheduler="sync")
+    base = write_scene(tmp_path / "base.toml", scene_dir).read_text()
+    i = 0
+    for tol in tolerances:
+        for m in moves:
+            text = base.replace("[image]\n", f"[image]\ntessellation_tolerance = {tol!r}\n", 1)
+            text = text.replace("translate = [1.1, -0.3, 0.2]", f"translate = {toml_value([float(x) for x in m])}")
+            path = tmp_path / f"geo{i}.toml"
+            path.write_text(text)
+            assert main(["render", str(path), "-o", str(tmp_path / f"geo{i}.png"), "-q"]) == 0
+            assert (out / f"g{i}.png").read_bytes() == (tmp_path / f"geo{i}.png").read_bytes(), i
+            i += 1
+    assert len(recs) == 4
+    # Each edit took effect: another transform, another image.
+    assert (out / "g0.png").read_bytes() != (out / "g1.png").read_bytes()
