@@ -66,6 +66,9 @@ shininess = 20
 [[lights]]
 type = "point"
 position = [3, 4, 5]
+ambient = [0.2, 0.2, 0.2]
+diffuse = [1, 1, 1]
+specular = [1, 1, 1]
 
 [[objects]]
 shape = "mesh"

@@ -439,7 +439,7 @@ _CANARY = {
     "materials": {
         "m": {"ambient": [0.1, 0.1, 0.1], "diffuse": [0.7, 0.4, 0.2], "specular": [1, 1, 1], "shininess": 20}
     },
-    "lights": [{"type": "point", "position": [3, 4, 5]}],
+    "lights": [{"type": "point", "position": [3, 4, 5], "ambient": [0.2] * 3, "diffuse": [1] * 3, "specular": [1] * 3}],
     "objects": [
         {"shape": "sphere", "radius": 1, "material": "m"},
         {"shape": "box", "size": [1, 1, 1], "material": "m", "transform": {"translate": [1.2, -0.4, 0.5]}},

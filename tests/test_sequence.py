@@ -52,6 +52,9 @@ shininess = {shininess}
 [[lights]]
 type = "point"
 position = {position}
+ambient = [0.2, 0.2, 0.2]
+diffuse = [1, 1, 1]
+specular = [1, 1, 1]
 
 [[objects]]
 shape = "sphere"
@@ -113,7 +116,19 @@ def single_render(tmp_path: Path, root: Path, out: Path, **values) -> Path:
     """``raycaster render`` of the scene with ``values`` written into its text by this test."""
     scene = write_scene(tmp_path / f"single-{out.stem}.toml", root, **values)
     assert main(["render", str(scene), "-o", str(out), "-q"]) == 0
+    assert_lit(out)
     return out
+
+
+def assert_lit(path: Path) -> None:
+    """The image shows the lit objects: a comparison of two black frames would prove nothing."""
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(str(path))
+    data = np.asarray(inp.read_image(oiio.FLOAT), np.float32)[..., :3]
+    inp.close()
+    assert_finite(data)
+    assert (data.max(axis=-1) > 0.1).mean() > 0.01, f"{path.name}: hardly anything lit"
 
 
 def exr_channels(path: Path) -> dict[str, np.ndarray]:
@@ -193,6 +208,7 @@ def test_sync_frames_are_the_single_renders(scene_dir, tmp_path):
             assert (out / f"f_{i:02d}.png").read_bytes() == ref.read_bytes()
             assert records[i]["sha256"] == seq.sha256_file(ref)
             i += 1
+    assert len({r["sha256"] for r in records}) == 4  # each value changed the image
     # An EXR turntable: every pass equal to the single render of the rotated camera.
     recs = seq.render_sequence(
         scene_dir / "scene" / "s.toml", None, str(out / "t{i}.exr"), turntable=3, scheduler="sync"
@@ -201,6 +217,7 @@ def test_sync_frames_are_the_single_renders(scene_dir, tmp_path):
         eye, up = rec["values"]["camera.eye"], rec["values"]["camera.up"]
         ref = single_render(tmp_path, scene_dir, tmp_path / f"tt{k}.exr", eye=eye, up=up)
         assert_same_exr(out / f"t{k}.exr", ref)
+    assert not np.array_equal(exr_channels(out / "t0.exr")["R"], exr_channels(out / "t1.exr")["R"])
 
 
 def test_dask_threads_frames_are_the_single_renders(scene_dir, tmp_path):
@@ -241,6 +258,7 @@ def test_local_process_workers_via_the_cli(scene_dir, tmp_path, capsys):
             ref = single_render(tmp_path, scene_dir, tmp_path / f"ref{i}.png", shininess=s, position=q)
             assert (out / f"{i}_{s}.png").read_bytes() == ref.read_bytes(), i
             i += 1
+    assert len({p.read_bytes() for p in out.glob("*.png")}) == 4  # each value changed the image
 
 
 class _KillOnce:
