@@ -158,7 +158,7 @@ def worker_extra_time(scene_path: Path, repeats: int, out: Path) -> float:
     from raycaster.edits import SceneDocument
 
     doc = SceneDocument.from_file(scene_path)
-    payload = seq.ScenePayload.build(doc, [doc.scene(keep=False)])
+    payload = seq.ScenePayload.build(doc, [doc.scene(keep=False)]).load()
     seq.install_payload(payload)
     scene = raycaster.load_scene(scene_path)
     settings = {"threads": 1}

@@ -275,25 +275,29 @@ class ScenePayload:
         The client's folder that relative mesh paths are relative to.
     files : dict of str to bytes
         Client-absolute path to the file's bytes: meshes, an OBJ's MTL files and what they name.
+        Empty until :meth:`load` (``sync`` never needs the bytes, only their hashes).
+    hashes : dict of str to str
+        Client-absolute path to the file's SHA-256.
     digest : str
-        SHA-256 over the tables and every file (name and bytes): the scene's identity.
+        SHA-256 over the tables and every file (name and hash): the scene's identity.
     """
 
     data: dict
     scene_path: str | None
     label: str | None
     base: str
-    files: dict[str, bytes] = field(repr=False)
+    hashes: dict[str, str]
     digest: str = ""
+    files: dict[str, bytes] = field(default_factory=dict, repr=False)
 
     @classmethod
     def build(cls, doc: SceneDocument, scenes: Iterable) -> ScenePayload:
-        """The payload of ``doc``, shipping every file that any of ``scenes`` (its frames) was read from."""
+        """The payload of ``doc``, naming every file that any of ``scenes`` (its frames) was read from, hashed."""
         from .meshes import referenced_files
         from .shapes import Mesh
 
         base = os.path.abspath(doc.path.parent if doc.path is not None else ".")
-        files: dict[str, bytes] = {}
+        hashes: dict[str, str] = {}
         seen: set[int] = set()
         for scene in scenes:
             for obj in scene.objects:
@@ -302,15 +306,27 @@ class ScenePayload:
                 seen.add(id(obj.shape))
                 for f in referenced_files(Path(obj.shape.path)):
                     name = os.path.abspath(f)  # Mesh.path is the scene folder (as given) joined to file
-                    if name not in files and os.path.isfile(name):
-                        files[name] = Path(name).read_bytes()
+                    if name not in hashes and os.path.isfile(name):
+                        digest = sha256_file(Path(name))
+                        if digest is not None:
+                            hashes[name] = digest
         h = hashlib.sha256()
         h.update(json.dumps(plain(doc.data), sort_keys=True).encode())
-        for name in sorted(files):
-            h.update(name.encode() + b"\0" + hashlib.sha256(files[name]).digest())
+        for name in sorted(hashes):
+            h.update(name.encode() + b"\0" + hashes[name].encode())
         scene_path = None if doc.path is None else os.path.abspath(doc.path)
         label = None if doc.path is None else str(doc.path)
-        return cls(plain(doc.data), scene_path, label, base, files, h.hexdigest())
+        return cls(plain(doc.data), scene_path, label, base, hashes, h.hexdigest())
+
+    def load(self) -> ScenePayload:
+        """Read every file's bytes (for workers), refusing a file changed since it was hashed."""
+        for name, digest in self.hashes.items():
+            if name not in self.files:
+                data = Path(name).read_bytes()
+                if hashlib.sha256(data).hexdigest() != digest:
+                    raise SequenceError(f"{name}: changed while the sequence was being set up; run it again")
+                self.files[name] = data
+        return self
 
 
 def _mirror(root: Path, name: str) -> Path:
@@ -752,7 +768,7 @@ def render_sequence(
         check_render_memory(w, h, n, threads=t, band_pixels=options.band_pixels, streaming=True)
         scenes.append(s)
     payload = ScenePayload.build(doc, scenes)
-    inputs = [*payload.files, *([payload.scene_path] if payload.scene_path else [])]
+    inputs = [*payload.hashes, *([payload.scene_path] if payload.scene_path else [])]
     for plan in plans:
         refuse_inputs(plan.output, inputs, "an input of this sequence")
     if contact_sheet is not None:
@@ -791,6 +807,14 @@ def render_sequence(
                 stacklevel=2,
             )
             scheduler = "sync"
+    if client is None and scheduler != "sync":
+        if scheduler != "local" and not (isinstance(scheduler, str) and scheduler.startswith("tcp://")):
+            raise SequenceError(f"--scheduler: expected sync, local or tcp://HOST:PORT, got {scheduler!r}")
+        if not _have_distributed():
+            raise SequenceError(
+                f"--scheduler {scheduler}: needs Dask's distributed, which is not installed "
+                "(pip install 'raycaster[distributed]'), or use --scheduler sync"
+            )
     records = dict(done)
     log = _Manifest(manifest)
     base = manifest.parent
@@ -829,7 +853,7 @@ def render_sequence(
             from .sequence_dask import run_on_dask
 
             n_workers = run_on_dask(
-                payload, todo, settings, finished, cancel, client=client, scheduler=scheduler, workers=workers,
+                payload.load(), todo, settings, finished, cancel, client=client, scheduler=scheduler, workers=workers,
                 timeout=timeout,
             )  # fmt: skip
     finally:

@@ -363,7 +363,8 @@ def test_workers_need_no_shared_disk(scene_dir, tmp_path):
     ref = single_render(tmp_path, scene_dir, tmp_path / "ref.png", shininess=7)
     doc = SceneDocument.from_file(scene)
     payload = seq.ScenePayload.build(doc, [doc.scene(keep=False)])
-    assert sorted(Path(f).name for f in payload.files) == ["tet.mtl", "tet.obj"]
+    assert sorted(Path(f).name for f in payload.hashes) == ["tet.mtl", "tet.obj"]
+    payload.load()
     (scene_dir / "meshes").rename(scene_dir / "gone")
     seq.install_payload(payload)
     try:
@@ -380,7 +381,7 @@ def test_a_frame_the_scene_refuses_stops_the_job(scene_dir, tmp_path):
     from raycaster.sequence_dask import run_on_dask
 
     doc = SceneDocument.from_file(scene_dir / "scene" / "s.toml")
-    payload = seq.ScenePayload.build(doc, [doc.scene(keep=False)])
+    payload = seq.ScenePayload.build(doc, [doc.scene(keep=False)]).load()
     plans = [seq.FramePlan(0, {"materials.m.shininess": -1}, {"i": 0}, tmp_path / "f0.png")]  # never checked up front
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
         with Client(cluster) as client:
@@ -481,6 +482,12 @@ def test_sync_needs_no_dask(scene_dir, tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "warning: Dask's distributed is not installed" in proc.stderr
     assert (tmp_path / "f0.png").exists() and (tmp_path / "f1.png").exists()
+    # Asked for by name, local without distributed is one line and status 2.
+    code = code.replace("'-o',", "'--scheduler', 'local', '-o',").replace("f{i}.png", "g{i}.png")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.startswith("error: --scheduler local: needs Dask's distributed") and proc.stderr.count("\n") == 1
+    assert not list(tmp_path.glob("g*.png"))
 
 
 def test_default_falls_back_to_sync_with_a_warning(scene_dir, tmp_path, monkeypatch):
