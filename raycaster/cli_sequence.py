@@ -69,6 +69,8 @@ def _refuse_single_options(args: argparse.Namespace) -> None:
         raise SceneError("--camera: only for glTF scenes; a sequence edits a TOML scene file")
     if args.output is None:
         raise SceneError("-o: a sequence needs an output pattern with {i}, such as -o 'out/frame_{i:04d}.exr'")
+    if args.workers is not None and args.scheduler not in (None, "local"):
+        raise SceneError(f"--workers: only for --scheduler local (the workers of {args.scheduler} are its own)")
     if args.output.lower().endswith(".exr"):
         if args.pass_name != "beauty":
             raise SceneError(f"--pass {args.pass_name}: only for PNG output; EXR frames hold every pass as layers")

@@ -432,6 +432,7 @@ def test_a_worker_with_other_versions_is_refused(scene_dir, tmp_path, monkeypatc
          r"--scheduler tcp://127\.0\.0\.1:9: cannot reach a Dask scheduler within 1 s"),
         (["--turntable", "2", "--sweep", "camera.up=[[0,1,0]]", "-o", "{d}/f{{i}}.png"], "turntable sets camera"),
         (["--turntable", "2"], "-o: a sequence needs an output pattern"),
+        (["--turntable", "2", "-o", "{d}/f{{i}}.png", "--scheduler", "sync", "--workers", "2"], "--workers: only for"),
     ],
 )  # fmt: skip
 def test_cli_bad_input_is_one_line_and_status_2(scene_dir, tmp_path, capsys, extra, message):
