@@ -150,10 +150,10 @@ def render_time(scene_path: Path, threads: int, repeats: int, out: Path) -> floa
     return min(times)
 
 
-def worker_extra_time(scene_path: Path, repeats: int, out: Path) -> float:
+def worker_extra_time(scene_path: Path, repeats: int, out: Path) -> tuple[float, float]:
     """What a worker's frame function adds to render_to_file: payload look-up, edits, re-parse, temp file, read back.
 
-    Both run in this process, interleaved, on 1 thread; the least of each.
+    Both run in this process, interleaved, on 1 thread; the least of each (render_frame's, render_to_file's).
     """
     from raycaster.edits import SceneDocument
 
@@ -173,7 +173,7 @@ def worker_extra_time(scene_path: Path, repeats: int, out: Path) -> float:
         t = time.perf_counter()
         raycaster.render_to_file(scene, out, threads=1)
         plain.append(time.perf_counter() - t)
-    return max(0.0, min(worker) - min(plain))
+    return min(worker), min(plain)
 
 
 def _noop(_i: int) -> int:
@@ -210,7 +210,9 @@ def dask_costs(frame_bytes: int, tasks: int) -> dict:
         t = time.perf_counter()
         _bytes_of(frame_bytes, i)
         make.append(time.perf_counter() - t)
-    return {"noop": noop, "pipelined": piped, "transfer": max(0.0, with_bytes - statistics.median(make) - noop)}
+    made = statistics.median(make)
+    return {"noop": noop, "pipelined": piped, "with_bytes": with_bytes, "make": made,
+            "transfer": with_bytes - made - noop}  # fmt: skip
 
 
 def write_cost(folder: Path, data: bytes, repeats: int) -> float:
@@ -288,20 +290,21 @@ def main(argv: list[str] | None = None) -> None:
         r1 = render_time(scene, 1, 3 if quick else 5, folder / "rt1.exr")
         r2 = render_time(scene, 2, 3 if quick else 5, folder / "rt2.exr")
         w2 = results[("sweep", "local, 2 workers")]
-        worker_extra = worker_extra_time(scene, 3 if quick else 7, folder / "we.exr")
+        w_frame, w_plain = worker_extra_time(scene, 3 if quick else 7, folder / "we.exr")
+        worker_extra = w_frame - w_plain  # may come out below 0: within the noise
         print(f"## Cost per frame beyond rendering ({width}x{height} EXR, {frame_bytes / 1e6:.2f} MB a frame)\n")
         print("| cost | seconds per frame | how measured |")
         print("| --- | --- | --- |")
         print(f"| Dask round trip, no-op task | {costs['noop']:.4f} | 1 local process worker, one task at a time |")
         print(f"| Dask, no-op tasks pipelined | {costs['pipelined']:.4f} | the same, {40 if quick else 200} at once |")
         print(
-            f"| transfer of the frame's bytes | {costs['transfer']:.4f} | "
-            f"task returning {frame_bytes:,} bytes, less a no-op |"
+            f"| transfer of the frame's bytes | {costs['transfer']:.4f} | the round trip of a task returning "
+            f"{frame_bytes:,} random bytes ({costs['with_bytes']:.4f}), less a no-op's and making them "
+            f"({costs['make']:.4f}) |"
         )
-        print(f"| client: atomic write + manifest line | {write:.4f} | write_frame + fsync'd line, median of runs |")
         print(
-            f"| worker: edits, re-parse, temp file, read back | {worker_extra:.4f} | "
-            "render_frame less render_to_file, 1 thread, in this process, least of runs |"
+            f"| worker: edits, re-parse, temp file, read back | {worker_extra:.4f} | render_frame "
+            f"({w_frame:.4f}) less render_to_file ({w_plain:.4f}), 1 thread, in this process, least of runs |"
         )
         print(f"| render and encode, 1 thread | {r1:.4f} | render_to_file, scene prepared, least of runs |")
         print(f"| render and encode, 2 threads | {r2:.4f} | the same |")
@@ -323,7 +326,7 @@ def main(argv: list[str] | None = None) -> None:
             a1 = render_time(sp, 1, 3, folder / f"s1-{w}.exr")
             a2 = render_time(sp, 2, 3, folder / f"s2-{w}.exr")
             px = (w * h) / (width * height)
-            loc = (a1 + costs["pipelined"] + costs["transfer"] * px + worker_extra) / 2
+            loc = (a1 + costs["pipelined"] + max(0.0, costs["transfer"]) * px + max(0.0, worker_extra)) / 2
             gain = a2 - loc
             crossover = f"{startup / gain:.0f} frames" if gain > 0 else "never (sync's threads do as well)"
             print(f"| {w}x{h} | {a1:.4f} | {a2:.4f} | {loc:.4f} | {crossover} |")
@@ -343,29 +346,30 @@ def main(argv: list[str] | None = None) -> None:
 
         # 4. Scaling on paper.
         n_frames = 1000
-        client_cost = write + costs["transfer"]
-        per_frame_worker = r2 + worker_extra  # remote workers of 2 threads each, like this machine
+        per_frame_worker = r2 + max(0.0, worker_extra)  # remote workers of 2 threads each, like this machine
         print(f"## Modelled: a {n_frames:,}-frame job of these {width}x{height} frames on more workers\n")
-        print("Each worker is taken as this machine (2 threads per frame). The client receives and writes every")
-        print("frame itself (measured), and the scheduler spends Dask's documented ~1 ms per task. Frames per")
-        print("second = min(W / worker s per frame, 1 / client s per frame, 1 / scheduler s per task).\n")
-        print("| workers | limited by | frames/s | job seconds (with start-up) |")
-        print("| --- | --- | --- | --- |")
+        print("Each worker is taken as this machine (2 threads per frame). The client receives every frame over")
+        print("its network link and writes it itself (the write measured here), and the scheduler spends Dask's")
+        print("documented ~1 ms per task. Frames per second = min(W / worker s per frame, 1 / client s per frame,")
+        print("1 / scheduler s per task); the job adds the measured start-up.\n")
+        print("| workers | client link | limited by | frames/s | job seconds |")
+        print("| --- | --- | --- | --- | --- |")
         for wk in (1, 2, 10, 100):
-            rates = {
-                "workers": wk / per_frame_worker,
-                "client writes": 1 / client_cost if client_cost > 0 else float("inf"),
-                "scheduler": 1 / DASK_TASK_OVERHEAD,
-            }
-            limit = min(rates, key=rates.get)
-            fps = rates[limit]
-            print(f"| {wk} | {limit} | {fps:.1f} | {startup + n_frames / fps:.1f} |")
+            for link, bytes_per_s in (("1 Gbit/s", 125e6), ("10 Gbit/s", 1250e6)):
+                client_cost = write + frame_bytes / bytes_per_s
+                rates = {
+                    "workers": wk / per_frame_worker,
+                    "client": 1 / client_cost,
+                    "scheduler": 1 / DASK_TASK_OVERHEAD,
+                }
+                limit = min(rates, key=rates.get)
+                fps = rates[limit]
+                print(f"| {wk} | {link} | {limit} | {fps:.1f} | {startup + n_frames / fps:.1f} |")
         print(
-            f"\nMeasured: worker s per frame {per_frame_worker:.4f} "
-            f"(render {r2:.4f} + worker extra {worker_extra:.4f}),"
-            f" client s per frame {client_cost:.4f} (write {write:.4f} + transfer {costs['transfer']:.4f}),"
-            f" start-up {startup:.2f} s. Modelled: Dask's scheduler at {DASK_TASK_OVERHEAD * 1e3:.0f} ms per task"
-            " (documented), the network as fast as this machine's loopback."
+            f"\nMeasured: worker s per frame {per_frame_worker:.4f} (render {r2:.4f} + worker extra "
+            f"{max(0.0, worker_extra):.4f}), the client's write {write:.4f} s per frame, {frame_bytes / 1e6:.2f} MB a "
+            f"frame, start-up {startup:.2f} s. Modelled: the link's transfer time ({frame_bytes / 1e6:.2f} MB at its "
+            f"rate), Dask's scheduler at {DASK_TASK_OVERHEAD * 1e3:.0f} ms per task (documented)."
         )
         print(f"\nload average at the end: {load()}")
 

@@ -185,4 +185,4 @@ def test_sequences_quick_prints_every_table(tmp_path):
     for r in rows:
         if r[0] in ("sweep", "turntable"):
             assert value(r[4]) > 0, r  # frames per second, whole job
-    assert [r[0] for r in rows if r[0] in ("1", "2", "10", "100")] == ["1", "2", "10", "100"]
+    assert [r[0] for r in rows if r[0] in ("1", "2", "10", "100")] == ["1", "1", "2", "2", "10", "10", "100", "100"]
