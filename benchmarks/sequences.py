@@ -173,6 +173,7 @@ def worker_extra_time(scene_path: Path, repeats: int, out: Path) -> tuple[float,
         t = time.perf_counter()
         raycaster.render_to_file(scene, out, threads=1)
         plain.append(time.perf_counter() - t)
+    seq.uninstall_payload(payload.digest)
     return min(worker), min(plain)
 
 

@@ -23,12 +23,14 @@ never leave the process that built them. The choices are in ``docs/sequences.md`
 
 from __future__ import annotations
 
+import atexit
 import hashlib
 import itertools
 import json
 import math
 import os
 import platform
+import shutil
 import string
 import tempfile
 import threading
@@ -371,8 +373,6 @@ def install_payload(payload: ScenePayload) -> None:
 
 def uninstall_payload(digest: str) -> None:
     """Forget a payload: its documents (meshes, BVHs) and its folder of files."""
-    import shutil
-
     with _FILES_LOCK:
         _PAYLOADS.pop(digest, None)
         for key in [k for k in _DOCS if k[0] == digest]:
@@ -387,6 +387,8 @@ def _root(payload: ScenePayload) -> Path:
         root = _ROOTS.get(payload.digest)
         if root is None:
             root = Path(tempfile.mkdtemp(prefix=f"raycaster-scene-{payload.digest[:12]}-"))
+            # Removed with the payload (the plugin's teardown), else when the process exits.
+            atexit.register(shutil.rmtree, root, True)
             for name, data in payload.files.items():
                 target = _mirror(root, name)
                 target.parent.mkdir(parents=True, exist_ok=True)
