@@ -107,6 +107,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="write the TOML scene this render would use to FILE (mesh paths relative to it), "
         "or to stdout (absolute paths), and render nothing",
     )
+    from .cli_sequence import add_arguments as add_sequence_arguments
+
+    add_sequence_arguments(r, _positive_int, _finite_float)  # --sweep, --turntable, --scheduler, ...
 
     p = sub.add_parser("probe", help="print the shading of one pixel's ray, term by term")
     p.add_argument("scene", help="scene file (.toml, .gltf or .glb)")
@@ -455,6 +458,10 @@ def _scene_inputs(scene):
 def _render(args: argparse.Namespace) -> int:
     if args.print_scene is not None:
         return _print_scene(args)
+    from . import cli_sequence
+
+    if cli_sequence.wanted(args):
+        return cli_sequence.run(args)
     from .film import OutputError, check_output, refuse_inputs
     from .geometry import prepare
     from .options import RenderOptions

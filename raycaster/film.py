@@ -223,12 +223,14 @@ def output_format(path: str | os.PathLike) -> str:
     return FORMATS[suffix]
 
 
-def check_output(path: str | os.PathLike, pass_name: str = "beauty") -> str:
+def check_output(path: str | os.PathLike, pass_name: str = "beauty", *, make_dirs: bool = False) -> str:
     """The format of ``path`` (as :func:`output_format`), once it is known writable in principle.
 
     Raises :class:`OutputError` for an unknown ending, an unknown ``pass_name``,
     a directory that does not exist, or a path that is a directory: what can be
-    known before rendering.
+    known before rendering. With ``make_dirs`` (a sequence, whose ``-o`` names
+    its folder, as ``out/frame_{i}.exr``), a missing directory is allowed when the
+    nearest existing one above it is a directory: the caller makes it.
     """
     if Path(path).is_dir():
         raise OutputError(f"{path}: is a directory; give a file name ending in .exr or .png")
@@ -236,7 +238,13 @@ def check_output(path: str | os.PathLike, pass_name: str = "beauty") -> str:
     if pass_name not in PASSES:
         raise OutputError(f"--pass: unknown pass {pass_name!r}; use one of {', '.join(PASSES)}")
     directory = _directory(Path(path))
-    if not directory.is_dir():
+    if make_dirs:
+        above = directory
+        while not above.exists() and above != above.parent:
+            above = above.parent
+        if not above.is_dir():
+            raise OutputError(f"{path}: {above} is not a directory")
+    elif not directory.is_dir():
         raise OutputError(f"{path}: the output directory {directory} does not exist")
     return fmt
 
