@@ -44,7 +44,7 @@ def _library_files() -> list[Path]:
     # Subpackages too (raycaster/accel/). raycaster/viewer/server.py is the
     # command's too: `raycaster view` binds its socket there and hands it to
     # uvicorn (the viewer's state and HTTP app, beside it, are scanned).
-    command = {PACKAGE / "cli.py", PACKAGE / "cli_startup.py", PACKAGE / "cli_sequence.py", PACKAGE / "viewer" / "server.py"}
+    command = {PACKAGE / name for name in ("cli.py", "cli_startup.py", "cli_sequence.py", "viewer/server.py")}
     return sorted(p for p in PACKAGE.rglob("*.py") if p not in command)
 
 
