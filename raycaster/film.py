@@ -5,7 +5,8 @@ premultiplied by its coverage ``A`` over nothing, so ``R = ambient.R + diffuse.R
 + specular.R`` on every pixel; the background is named in the header,
 ``raycaster:background``), ``Z`` (camera-space depth along the view axis, ``inf``
 where nothing is hit), ``N.X N.Y N.Z`` (world-space shading normal) and the
-``ambient``, ``diffuse`` and ``specular`` layers. PNG holds an 8-bit picture for the screen: exposure,
+``ambient``, ``diffuse`` and ``specular`` layers, and ``uv.U uv.V`` (texture
+coordinates, where the scene has a texture). PNG holds an 8-bit picture for the screen: exposure,
 clamp to [0, 1], then the sRGB transfer function (OIIO's colour conversion).
 """
 
@@ -38,15 +39,16 @@ class PassInfo:
     field : str
         The :class:`Frame` attribute.
     channels : int
-        1 for an (H, W) pass, 3 for an (H, W, 3) one.
+        1 for an (H, W) pass, else ``n`` for an (H, W, n) one.
     exr : tuple of str
         Its EXR channel names, in order.
     option : str or None
         Its name for ``--pass`` (a PNG of it alone), or None if it has no picture
         of its own (coverage is the PNG's... nothing: a PNG here has no alpha).
-    png : {"srgb", "normal", "depth"} or None
+    png : {"srgb", "normal", "depth", "uv"} or None
         How :func:`pass_image` shows it: exposed and sRGB-encoded colour;
-        ``0.5 n + 0.5``; depth scaled over the image's range.
+        ``0.5 n + 0.5``; depth scaled over the image's range; ``(u, v)`` as red
+        and green, each wrapped into [0, 1).
     """
 
     field: str
@@ -67,10 +69,11 @@ PASS_REGISTRY: tuple[PassInfo, ...] = (
     PassInfo("ambient", 3, ("ambient.R", "ambient.G", "ambient.B"), "ambient", "srgb"),
     PassInfo("diffuse", 3, ("diffuse.R", "diffuse.G", "diffuse.B"), "diffuse", "srgb"),
     PassInfo("specular", 3, ("specular.R", "specular.G", "specular.B"), "specular", "srgb"),
+    PassInfo("uv", 2, ("uv.U", "uv.V"), "uv", "uv"),
 )
 _BY_OPTION = {p.option: p for p in PASS_REGISTRY if p.option}
 #: What ``--pass`` can write on its own: the beauty, the lecture's three terms, then the data passes.
-PASSES = tuple(sorted(_BY_OPTION, key=("beauty", "ambient", "diffuse", "specular", "normal", "depth").index))
+PASSES = tuple(sorted(_BY_OPTION, key=("beauty", "ambient", "diffuse", "specular", "normal", "depth", "uv").index))
 #: Output file endings and the format each means.
 FORMATS = {".exr": "exr", ".png": "png"}
 
@@ -106,6 +109,10 @@ class Frame:
         World-space unit shading normal (facing the viewer); 0 on a miss.
     ambient, diffuse, specular : (H, W, 3) float32
         The three passes, averaged over all of a pixel's samples (0 for misses).
+    uv : (H, W, 2) float32
+        Texture coordinates: the mean over a pixel's samples that hit. Written
+        where some material of the scene has a texture map; 0 elsewhere, and
+        everywhere in a scene without textures (whose render never works UVs out).
     metadata : dict
         Camera matrices and render settings, written into the EXR header.
     """
@@ -117,6 +124,7 @@ class Frame:
     ambient: np.ndarray
     diffuse: np.ndarray
     specular: np.ndarray
+    uv: np.ndarray
     metadata: dict = field(default_factory=dict)
 
     @property
@@ -168,7 +176,7 @@ class Frame:
 
         Parameters
         ----------
-        out : (H, W, 17) float32 array, optional
+        out : (H, W, FRAME_CHANNELS) float32 array, optional
             C-contiguous; receives the channels instead of a new array.
         background : (3,) float, optional
             The background in :attr:`color`. Given, ``R, G, B`` are the beauty
@@ -180,8 +188,8 @@ class Frame:
         Returns
         -------
         names : list of str
-            ``R, G, B, A, Z, N.X, N.Y, N.Z`` and ``ambient.R`` .. ``specular.B``.
-        data : (H, W, 17) float32
+            ``R, G, B, A, Z, N.X, N.Y, N.Z``, ``ambient.R`` .. ``specular.B``, ``uv.U``, ``uv.V``.
+        data : (H, W, FRAME_CHANNELS) float32 (19 channels)
             ``out`` when given.
         """
         names = [c for p in PASS_REGISTRY for c in p.exr]
@@ -246,6 +254,11 @@ def pass_image(frame: Frame, name: str, exposure: float = 0.0) -> np.ndarray:
     info = _BY_OPTION[name]
     if info.png == "normal":
         return np.where(frame.alpha[..., None] > 0, 0.5 * frame.normal + 0.5, 0.0).astype(np.float32)
+    if info.png == "uv":
+        uv = np.nan_to_num(frame.uv.astype(np.float64))
+        out = np.zeros((*uv.shape[:2], 3), np.float32)
+        out[..., :2] = np.where(frame.alpha[..., None] > 0, uv - np.floor(uv), 0.0)
+        return out
     if info.png == "depth":
         z = frame.depth
         hit = np.isfinite(z)
@@ -518,7 +531,7 @@ MAX_CHUNK_BYTES = 32 * 2**20
 
 
 def chunk_rows(width: int) -> int:
-    """Rows per write of a :class:`StreamingEXR` ``width`` pixels wide (17 float32 channels a pixel)."""
+    """Rows per write of a :class:`StreamingEXR` ``width`` pixels wide (FRAME_CHANNELS float32 channels a pixel)."""
     by_bytes = (MAX_CHUNK_BYTES // (max(1, width) * FRAME_CHANNELS * 4)) // 16 * 16
     return min(CHUNK_ROWS, max(16, by_bytes))
 
@@ -573,7 +586,7 @@ class StreamingEXR(_StreamingImage):
         self.out = None
         self.next_row = 0  # the first row not yet given to write_rows
         self._written = 0  # rows handed to OpenEXR; rows _written .. next_row wait in _chunk
-        self._chunk: np.ndarray | None = None  # (chunk_rows(width), width, 17) float32, allocated once
+        self._chunk: np.ndarray | None = None  # (chunk_rows(width), width, FRAME_CHANNELS) float32, allocated once
         self._late: dict[str, float] = {}  # float attributes to patch into the header once written
         self._background = metadata.get("raycaster:background")  # see Frame.exr_channels
 

@@ -39,7 +39,9 @@ from .materials import Material
 from .options import RenderOptions, resolve
 from .scene import Scene, SceneObject, object_tolerance
 from .shapes import CURVED, Mesh, Shape, TriangleSet
+from .textures import has_maps
 from .transform import transform_normals, transform_points
+from .triangles import _corner_uv
 
 
 @dataclass
@@ -87,6 +89,15 @@ class PreparedScene:
         where the hit's triangle is met again in float64
         (``kernels_numba.exact_hit``).
     options : RenderOptions
+    uv : (F, 3, 2) float64
+        Texture coordinates at each triangle's corners, in the order of
+        ``faces`` ((0, 0) for a triangle without); (0, 3, 2) when no object has any.
+    textured : bool
+        Some material has a texture map: the render then takes the paths that
+        carry the UV to the shading (:mod:`raycaster.textures`); otherwise no
+        step of it looks at a texture.
+    texture_filter : {"auto", "bilinear", "nearest"}
+        ``[image] texture_filter``.
     """
 
     scene: Scene
@@ -112,6 +123,9 @@ class PreparedScene:
     faces: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.int32))
     placement: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 4)))
     options: RenderOptions = field(default_factory=RenderOptions)
+    uv: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 2)))
+    textured: bool = False
+    texture_filter: str = "auto"
 
     @property
     def triangle_count(self) -> int:
@@ -137,7 +151,7 @@ def shape_key(shape: Shape) -> tuple:
         tris = shape.triangles
         if tris is None:
             return ("mesh", id(shape), None)
-        arrays = (tris.vertices, tris.faces, tris.normals, tris.part, tris.face_material)
+        arrays = (tris.vertices, tris.faces, tris.normals, tris.part, tris.face_material, tris.uv)
         for a in arrays:
             _freeze(a)
         return ("mesh", id(shape), id(tris), *(id(a) for a in arrays), bool(tris.flat))
@@ -217,6 +231,7 @@ class _Geometry:
     any_curved: bool
     vertices: np.ndarray
     faces: np.ndarray
+    uv: np.ndarray
 
 
 def choose_backend(options: RenderOptions, tessellations: list[_Tessellation] | None = None) -> str:
@@ -350,6 +365,9 @@ class SceneCache:
             faces=geom.faces,
             placement=placement,
             options=options,
+            uv=geom.uv,
+            textured=any(has_maps(m) for m in materials),
+            texture_filter=getattr(scene.image, "texture_filter", "auto"),
         )
 
     def _place(self, scene, tess_keys, tris_list, origin, options):
@@ -389,12 +407,13 @@ class SceneCache:
         self.counts["geometry"] += 1
         slots: list = list(scene.materials)
         index = {name: i for i, name in enumerate(scene.materials)}
-        normals, flat, curved, mat_ids, vertices, faces_all = [], [], [], [], [], []
+        normals, flat, curved, mat_ids, vertices, faces_all, uvs = [], [], [], [], [], [], []
         vertex_base = 0
         offsets, counts, inverse = [0], [], []
         default_index: int | None = None
         for obj, tris in zip(scene.objects, tris_list, strict=True):
             faces = _world_faces(obj, tris)
+            uvs.append(tris.uv if tris.uv is None or faces is tris.faces else tris.uv[:, [0, 2, 1]])
             vertices.append(tris.vertices)
             faces_all.append(faces + vertex_base if vertex_base else faces)
             vertex_base += len(tris.vertices)
@@ -439,6 +458,7 @@ class SceneCache:
             any_curved=bool(curved_all.any()),
             vertices=_cat(vertices, (0, 3), np.float64),
             faces=_cat(faces_all, (0, 3), np.int32),
+            uv=_corner_uv(uvs, counts) if any(uv is not None for uv in uvs) else np.zeros((0, 3, 2)),
         )
 
 

@@ -21,6 +21,9 @@ lost, is in ``docs/formats.md``; in short:
 - materials: ``rho_d = rho_a = baseColor``, ``rho_s = mix(0.04, baseColor, metallic)``,
   ``alpha = (2 / roughness^4 - 2) / 4`` (the Blinn-Phong exponent of GGX's
   ``roughness^2``, over 4 for ``r.v`` instead of ``n.h``) clamped to [1, 1000].
+  ``baseColor`` is ``baseColorFactor`` times the ``baseColorTexture`` (sRGB
+  decoded to linear, :mod:`raycaster.textures`) at the hit's ``TEXCOORD_n``,
+  ``n`` its ``texCoord``, wrapped as its sampler says.
 """
 
 from __future__ import annotations
@@ -128,6 +131,7 @@ class GltfFile:
     label: str = ""
     _buffers: dict[int, bytes] = field(default_factory=dict)
     _materials: dict[int | None, Material] = field(default_factory=dict)
+    _textures: object = None  # raycaster.textures.TextureCache, made on first use
 
     # -- small checked readers -------------------------------------------------
 
@@ -319,6 +323,116 @@ class GltfFile:
         return self._materials[index]
 
 
+#: glTF sampler wrap codes, and ``magFilter`` NEAREST.
+_WRAP_CODES = {10497: "repeat", 33071: "clamp", 33648: "mirror"}
+_NEAREST = 9728
+_IMAGE_SUFFIXES = {"image/png": ".png", "image/jpeg": ".jpg", "image/webp": ".webp", "image/ktx2": ".ktx2"}
+
+
+def _image_bytes(gltf: GltfFile, image: dict, iwhere: str, warn_where: str):
+    """The bytes of an image held inside the file (data URI or buffer view) and its suffix; None after a warning."""
+    import warnings
+
+    from .errors import RaycasterWarning
+
+    uri = image.get("uri")
+    if isinstance(uri, str) and uri.startswith("data:"):
+        head, _, payload = uri.partition(",")
+        mime = head[5:].split(";")[0]
+        try:
+            data = base64.b64decode(payload, validate=True) if head.endswith(";base64") else None
+        except (binascii.Error, ValueError):
+            data = None
+        if data is None:
+            warnings.warn(
+                f"{warn_where}: {iwhere}.uri is not valid base64 image data; the material uses its colour alone",
+                RaycasterWarning,
+                stacklevel=4,
+            )
+            return None, ""
+        return data, _IMAGE_SUFFIXES.get(mime, ".png")
+    view_index = image.get("bufferView")
+    view = gltf.item("bufferViews", view_index, f"{iwhere}.bufferView")
+    vwhere = f"bufferViews[{view_index}]"
+    data = gltf.buffer(gltf.integer(view, "buffer", None, vwhere), vwhere)
+    offset = gltf.integer(view, "byteOffset", 0, vwhere)
+    length = gltf.integer(view, "byteLength", None, vwhere)
+    if offset + length > len(data):
+        raise gltf.error(vwhere, f"reads past the end of its buffer ({offset + length} > {len(data)} bytes)")
+    mime = image.get("mimeType")
+    return bytes(data[offset : offset + length]), _IMAGE_SUFFIXES.get(mime if isinstance(mime, str) else "", ".png")
+
+
+def texture_map(gltf: GltfFile, info, where: str):
+    """The :class:`~raycaster.textures.TextureMap` of a ``textureInfo`` (``baseColorTexture``), or None.
+
+    None, after a :class:`~raycaster.errors.RaycasterWarning`, when its image
+    cannot be used (missing, not an image, truncated, empty: the material then
+    has its factor alone); malformed JSON is an error, as elsewhere in the file.
+    Each image is decoded once per file, however many materials use it.
+    """
+    import warnings
+
+    from .errors import RaycasterWarning
+    from .textures import TextureCache, TextureMap
+
+    if not isinstance(info, dict):
+        raise gltf.error(where, "expected an object")
+    index = gltf.index("textures", info.get("index"), f"{where}.index")
+    texcoord = gltf.integer(info, "texCoord", 0, where)
+    tex = gltf.item("textures", index, f"{where}.index")
+    twhere = f"textures[{index}]"
+    label = f"{gltf.label}: {where}"
+    if "source" not in tex:
+        warnings.warn(
+            f"{label}: {twhere} has no source image raycaster can read (only extensions such as "
+            f"{', '.join(sorted(tex.get('extensions', {}) or {})) or 'none'}); the material uses its colour alone",
+            RaycasterWarning,
+            stacklevel=3,
+        )
+        return None
+    source = gltf.index("images", tex.get("source"), f"{twhere}.source")
+    image = gltf.item("images", source, f"{twhere}.source")
+    iwhere = f"images[{source}]"
+    if gltf._textures is None:
+        gltf._textures = TextureCache()
+    cache = gltf._textures
+    uri = image.get("uri")
+    if isinstance(uri, str) and not uri.startswith("data:"):
+        if "://" in uri:
+            raise gltf.error(
+                f"{iwhere}.uri", f"expected a local file, got the URL {_show(uri)} (URLs are not followed)"
+            )
+        decoded = cache.get(gltf.path.parent / unquote(uri), f"{label}: {iwhere}")
+    elif uri is not None and not isinstance(uri, str):
+        raise gltf.error(f"{iwhere}.uri", f"expected a string, got {_show(uri)}")
+    else:
+        if uri is None and "bufferView" not in image:
+            raise gltf.error(iwhere, "has neither a uri nor a bufferView")
+        shown = f"{gltf.path} {iwhere}"
+
+        decoded = cache.get_bytes(
+            ("image", source), lambda: _image_bytes(gltf, image, iwhere, label), shown, f"{label}: {iwhere}"
+        )
+    if decoded is None:
+        return None
+    sampler = {}
+    if "sampler" in tex:
+        sampler = gltf.item("samplers", tex.get("sampler"), f"{twhere}.sampler")
+    swhere = f"samplers[{tex.get('sampler')}]"
+    wraps = []
+    for key in ("wrapS", "wrapT"):
+        code = sampler.get(key, 10497)
+        if code not in _WRAP_CODES or isinstance(code, bool):
+            raise gltf.error(f"{swhere}.{key}", f"expected 10497, 33071 or 33648, got {_show(code)}")
+        wraps.append(_WRAP_CODES[code])
+    nearest = sampler.get("magFilter") == _NEAREST
+    return TextureMap(
+        decoded, wrap_s=wraps[0], wrap_t=wraps[1], filter="nearest" if nearest else "bilinear",
+        flip_v=False, texcoord=texcoord,
+    )  # fmt: skip
+
+
 def pbr_material(gltf: GltfFile, m: dict, index: int) -> Material:
     """Map a glTF metallic-roughness material onto the lecture's coefficients (module docstring)."""
     where = f"materials[{index}]"
@@ -331,15 +445,24 @@ def pbr_material(gltf: GltfFile, m: dict, index: int) -> Material:
     roughness = gltf.number(pbr, "roughnessFactor", 1.0, pwhere, lo=0.0, hi=1.0)
     name = m.get("name") if isinstance(m.get("name"), str) and m.get("name") else where
     extensions = m.get("extensions") if isinstance(m.get("extensions"), dict) else {}
+    tex = None
+    if "baseColorTexture" in pbr:
+        tex = texture_map(gltf, pbr["baseColorTexture"], f"{pwhere}.baseColorTexture")
     if "KHR_materials_unlit" in extensions:
         # Unlit: the flat base colour, as MTL's illum 0.
-        return Material(ambient=base, diffuse=np.zeros(3), specular=np.zeros(3), shininess=1.0, name=name)
+        return Material(
+            ambient=base, diffuse=np.zeros(3), specular=np.zeros(3), shininess=1.0, name=name, ambient_map=tex
+        )
+    # rho_s = mix(0.04, baseColor, metallic) takes the texture in its metallic
+    # part only; with metallic 0 (most textured models) it is untextured.
     return Material(
         ambient=base,
         diffuse=base,
         specular=DIELECTRIC_F0 * (1.0 - metallic) + base * metallic,
         shininess=roughness_to_shininess(roughness),
         name=name,
+        ambient_map=tex,
+        diffuse_map=tex,
     )
 
 
@@ -620,6 +743,8 @@ def mesh_triangles(gltf: GltfFile, mesh_index: int, *, normals: str = "auto", wh
             file_normals = gltf.accessor(attributes["NORMAL"], f"{pwhere}.attributes.NORMAL")
             if file_normals.shape != vertices.shape:
                 raise gltf.error(f"{pwhere}.attributes.NORMAL", "expected one VEC3 per position")
+        material = gltf.material(prim.get("material"), f"{pwhere}.material")
+        corner_uv, material = _corner_uv(gltf, attributes, material, vertices.shape[0], faces, pwhere)
         if normals == "flat":
             n = np.zeros_like(vertices)
         elif normals == "smooth":
@@ -628,13 +753,43 @@ def mesh_triangles(gltf: GltfFile, mesh_index: int, *, normals: str = "auto", wh
             n = file_normals
         else:
             vertices, faces, n = _flat_normals(vertices, faces)
-        parts.append((vertices, faces, n, gltf.material(prim.get("material"), f"{pwhere}.material")))
+        parts.append((vertices, faces, n, material, corner_uv))
     if not parts:
         return None
     if normals == "smooth":
         smoothed = smooth_normals_of_parts([part[:2] for part in parts])
-        parts = [(v, f, n, part[3]) for (v, f, n), part in zip(smoothed, parts, strict=True)]
+        parts = [(v, f, n, part[3], part[4]) for (v, f, n), part in zip(smoothed, parts, strict=True)]
     return assemble_triangles(parts, flat=normals == "flat")
+
+
+def _corner_uv(gltf: GltfFile, attributes: dict, material: Material, count: int, faces: np.ndarray, pwhere: str):
+    """The (F, 3, 2) UVs at ``faces``' corners from the ``TEXCOORD_n`` the material's texture names.
+
+    Read only for a textured material. A primitive without that set cannot be
+    textured: it gets an untextured copy of the material, after a warning.
+    Returns ``(corner_uv or None, material)``.
+    """
+    import dataclasses
+    import warnings
+
+    from .errors import RaycasterWarning
+
+    tex = material.diffuse_map or material.ambient_map
+    if tex is None:
+        return None, material
+    key = f"TEXCOORD_{tex.texcoord}"
+    if key not in attributes:
+        warnings.warn(
+            f"{gltf.label}: {pwhere}.attributes: no {key}, which its material's texture uses; "
+            "the primitive is drawn with the material's colour alone",
+            RaycasterWarning,
+            stacklevel=3,
+        )
+        return None, dataclasses.replace(material, ambient_map=None, diffuse_map=None, specular_map=None)
+    uv = gltf.accessor(attributes[key], f"{pwhere}.attributes.{key}")
+    if uv.shape != (count, 2):
+        raise gltf.error(f"{pwhere}.attributes.{key}", "expected one VEC2 per position")
+    return uv[faces], material
 
 
 #: Largest world coordinate accepted: Embree traces float32 (max 3.4e38).
@@ -703,7 +858,7 @@ def load_gltf_mesh(path: str | Path, *, normals: str = "auto", where: str = "mes
     # One shape holds every instance baked in: refuse before copying, as a
     # few nodes can instance a large mesh many times over.
     check_geometry_memory(sum(tris.faces.shape[0] for _, tris in instances), f"{gltf.label}: nodes")
-    all_v, all_f, all_n, all_m = [], [], [], []
+    all_v, all_f, all_n, all_m, all_uv = [], [], [], [], []
     shared: list[Material] = []  # every instance's materials, on one list
     position: dict[int, int] = {}  # id(material) -> its index in shared
     offset = 0
@@ -714,6 +869,7 @@ def load_gltf_mesh(path: str | Path, *, normals: str = "auto", where: str = "mes
         # the two-sided flip trusts: restore it (as raycaster.geometry does for objects).
         mirrored = np.linalg.det(inst.world[:3, :3]) < 0
         all_f.append((tris.faces[:, [0, 2, 1]] if mirrored else tris.faces) + offset)
+        all_uv.append(None if tris.uv is None else (tris.uv[:, [0, 2, 1]] if mirrored else tris.uv))
         for material in tris.materials:
             if id(material) not in position:
                 position[id(material)] = len(shared)
@@ -724,6 +880,8 @@ def load_gltf_mesh(path: str | Path, *, normals: str = "auto", where: str = "mes
     if not all_f:
         raise SceneError(f"{where}: glTF file {path} has no triangles in its default scene")
     faces = np.vstack(all_f).astype(np.int32)
+    from .triangles import _corner_uv as stack_uv
+
     return TriangleSet(
         vertices=np.vstack(all_v),
         faces=faces,
@@ -732,6 +890,7 @@ def load_gltf_mesh(path: str | Path, *, normals: str = "auto", where: str = "mes
         flat=normals == "flat",
         face_material=np.concatenate(all_m),
         materials=shared,
+        uv=stack_uv(all_uv, [f.shape[0] for f in all_f]),
     )
 
 

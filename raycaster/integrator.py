@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import kernels
+from . import kernels, textures
 from .film import Frame
 from .geometry import PreparedScene
 from .shading import LightTerms, phong_model
@@ -55,6 +55,10 @@ class SurfaceHits:
     triangle : (m,) int64
         Triangle index within the object.
     material : (m,) int32
+    uv : (m, 2) float64 or None
+        Texture coordinates at the hit, interpolated from the triangle's corners
+        with the hit's barycentrics; None when the scene has no texture (the
+        render then never works them out), or no UVs.
     """
 
     lanes: np.ndarray
@@ -65,6 +69,7 @@ class SurfaceHits:
     obj: np.ndarray
     triangle: np.ndarray
     material: np.ndarray
+    uv: np.ndarray | None = None
 
 
 def _unit(x: np.ndarray, fallback: np.ndarray) -> np.ndarray:
@@ -131,10 +136,25 @@ def _surface_numpy(prep: PreparedScene, hits, origins: np.ndarray, directions: n
     ng[back] *= -1.0
     n[back] *= -1.0
     point = o + t[:, None] * d
-    return lanes, t, point, n, ng, obj, tri, prep.material[g], prep.curved[g]
+    bary = np.stack([u_hit, v_hit], axis=1)
+    return lanes, t, point, n, ng, obj, tri, prep.material[g], prep.curved[g], bary
 
 
-def trace(prep: PreparedScene, origins: np.ndarray, directions: np.ndarray) -> SurfaceHits:
+def hit_uv(prep: PreparedScene, g: np.ndarray, bary: np.ndarray) -> np.ndarray:
+    """(m, 2) texture coordinates at hits on triangles ``g`` with barycentrics ``bary`` (m, 2).
+
+    ``(1 - u - v) uv_0 + u uv_1 + v uv_2``, the corners in the order of
+    ``prep.faces`` (a mirrored object's reversed with its faces), as the vertex
+    normals are interpolated.
+    """
+    corners = prep.uv[g]  # (m, 3, 2)
+    u, v = bary[:, 0:1], bary[:, 1:2]
+    return (1.0 - u - v) * corners[:, 0] + u * corners[:, 1] + v * corners[:, 2]
+
+
+def trace(
+    prep: PreparedScene, origins: np.ndarray, directions: np.ndarray, *, want_uv: bool | None = None
+) -> SurfaceHits:
     """Intersect camera-relative rays and build the surface record of the hits.
 
     Embree traces the rays rounded to float32; the hit points, normals and the
@@ -146,23 +166,28 @@ def trace(prep: PreparedScene, origins: np.ndarray, directions: np.ndarray) -> S
     prep : PreparedScene
     origins, directions : (n, 3) float32 or float64
         Relative to ``prep.origin``; directions of unit length.
+    want_uv : bool, optional
+        Work out the hits' texture coordinates (:attr:`SurfaceHits.uv`);
+        default: when some material has a texture (``prep.textured``).
     """
     o = _float_rays(origins)
     d = _float_rays(directions)
     hits = prep.accel.intersect(o, d)
     kern = kernels.get(prep.options)
+    want_uv = (prep.textured if want_uv is None else want_uv) and prep.uv.shape[0] > 0
     if kern is not None and hits.t.shape[0]:
-        lanes, t, point, n, ng, obj, tri, mat, refine = kern.surface(
+        lanes, t, point, n, ng, obj, tri, mat, refine, bary = kern.surface(
             hits.geom, hits.prim, hits.u, hits.v, hits.ng, hits.t, o, d,
             prep.offsets, prep.vertex_normals, prep.flat, prep.curved, prep.material,
-            prep.vertices, prep.faces, prep.placement,
+            prep.vertices, prep.faces, prep.placement, want_uv,
         )  # fmt: skip
     else:
-        lanes, t, point, n, ng, obj, tri, mat, refine = _surface_numpy(prep, hits, o, d)
+        lanes, t, point, n, ng, obj, tri, mat, refine, bary = _surface_numpy(prep, hits, o, d)
     if refine.any():
         _refine_curved(prep, o, d, lanes, t, point, n, obj, refine)
+    uv = hit_uv(prep, prep.offsets[obj] + tri, bary) if want_uv else None
     return SurfaceHits(
-        lanes=lanes, t=t, point=point, normal=n, geometric_normal=ng, obj=obj, triangle=tri, material=mat
+        lanes=lanes, t=t, point=point, normal=n, geometric_normal=ng, obj=obj, triangle=tri, material=mat, uv=uv
     )
 
 
@@ -216,26 +241,48 @@ def shade_surface(
     d = _float_rays(directions)
     ctx = ctx or _context(prep)
     terms: list[LightTerms] = []
+    coefficients = hit_coefficients(prep, surf) if prep.textured else None
     if ctx.kern is not None:
-        ambient, diffuse, specular = ctx.kern.shade(
-            surf.point, surf.normal, surf.lanes, d, surf.material,
-            prep.rho_a, prep.rho_d, prep.rho_s, prep.alpha, ctx.power, ctx.total_ambient, ctx.codes, ctx.table,
-        )  # fmt: skip
+        if coefficients is None:
+            ambient, diffuse, specular = ctx.kern.shade(
+                surf.point, surf.normal, surf.lanes, d, surf.material,
+                prep.rho_a, prep.rho_d, prep.rho_s, prep.alpha, ctx.power, ctx.total_ambient, ctx.codes, ctx.table,
+            )  # fmt: skip
+        else:
+            # Textured: each hit is a material of its own, its coefficients
+            # scaled by its texels, shaded by the same shade_lane.
+            rho_a, rho_d, rho_s, _ = coefficients
+            m = surf.material
+            ambient, diffuse, specular = ctx.kern.shade(
+                surf.point, surf.normal, surf.lanes, d, np.arange(m.shape[0], dtype=np.int32),
+                rho_a, rho_d, rho_s, prep.alpha[m], ctx.power[m], ctx.total_ambient, ctx.codes, ctx.table,
+            )  # fmt: skip
         if keep_terms:
-            terms = _phong(prep, surf, d, keep_terms=True)[3]
+            terms = _phong(prep, surf, d, keep_terms=True, coefficients=coefficients)[3]
         return ambient, diffuse, specular, terms
-    return _phong(prep, surf, d, keep_terms=keep_terms)
+    return _phong(prep, surf, d, keep_terms=keep_terms, coefficients=coefficients)
 
 
-def _phong(prep: PreparedScene, surf: SurfaceHits, d: np.ndarray, *, keep_terms: bool):
+def hit_coefficients(prep: PreparedScene, surf: SurfaceHits):
+    """``rho_a, rho_d, rho_s`` (each (m, 3)) at the hits of a textured scene, and the texels taken.
+
+    :func:`raycaster.textures.hit_coefficients` at the hits' UVs ((0, 0) where
+    the scene has none).
+    """
+    uv = surf.uv if surf.uv is not None else np.zeros((surf.material.shape[0], 2))
+    return textures.hit_coefficients(prep, surf.material, uv, prep.texture_filter)
+
+
+def _phong(prep: PreparedScene, surf: SurfaceHits, d: np.ndarray, *, keep_terms: bool, coefficients=None):
     m = surf.material
+    rho_a, rho_d, rho_s = (prep.rho_a[m], prep.rho_d[m], prep.rho_s[m]) if coefficients is None else coefficients[:3]
     return phong_model(
         surf.point,
         surf.normal,
         -d[surf.lanes].astype(np.float64),
-        prep.rho_a[m],
-        prep.rho_d[m],
-        prep.rho_s[m],
+        rho_a,
+        rho_d,
+        rho_s,
         prep.alpha[m],
         prep.lights,
         keep_terms=keep_terms,
@@ -320,7 +367,11 @@ def _context(prep: PreparedScene) -> _BandContext:
     kern = kernels.get(prep.options)
     codes, table = kernels.pack_lights(prep.lights)
     bounds, rect = _cull(prep, cam) if kern is not None else (None, None)
+    # A texture needs the hits' UVs between the surface record and the
+    # shading, which the fused loops do not carry: a textured scene takes the
+    # staged path (trace, shade_surface, film), an untextured one is untouched.
     fused = kern is not None and prep.options.fuse and not prep.any_curved and not prep.accel.empty
+    fused = fused and not prep.textured
     direct = fused and hasattr(prep.accel, "top_handle")
     return _BandContext(
         kern=kern,
@@ -503,6 +554,7 @@ def _render_band(
             ctx.basis[2], prep.scene.image.background,
             out.color, out.alpha, out.depth, out.normal, out.ambient, out.diffuse, out.specular,
         )  # fmt: skip
+        out.uv[:] = 0.0  # an untextured scene (the only kind this path sees) has no UV pass
         return
     origins, directions, first, last = _band_rays(prep, row0, row1, samples, seed, ctx)
     if origins.shape[0] == 0:  # culled whole
@@ -549,9 +601,11 @@ def _shade_rays(
             eye, w, background, first, last, width, prep.vertices, prep.faces, prep.placement,
             out.color, out.alpha, out.depth, out.normal, out.ambient, out.diffuse, out.specular,
         )  # fmt: skip
+        out.uv[:] = 0.0  # untextured: no UV pass
         return
     surf = trace(prep, origins, directions)
     ambient, diffuse, specular, _ = shade_surface(prep, surf, directions, ctx=ctx)
+    _film_uv(surf, samples, count, out, None if spans is None else (first, last, width))
     if kern is None:
         _film_numpy(prep, surf, ambient, diffuse, specular, samples, count, out)
         return
@@ -560,6 +614,30 @@ def _shade_rays(
         first, last, width,
         out.color, out.alpha, out.depth, out.normal, out.ambient, out.diffuse, out.specular,
     )  # fmt: skip
+
+
+def _film_uv(surf: SurfaceHits, samples: int, count: int, out: Frame, spans) -> None:
+    """The ``uv`` pass of a band: per pixel, the mean UV of its samples that hit (0 where none did, or no UVs).
+
+    ``spans``: ``(first, last, width)`` when the rays are those of the cull's
+    spans (as :func:`_shade_rays` says), else None (``samples`` rays per pixel).
+    """
+    if surf.uv is None:
+        out.uv[:] = 0.0
+        return
+    if spans is None:
+        pixel = surf.lanes // samples
+    else:
+        first, last, width = spans
+        per_row = (last - first).astype(np.int64)
+        rows = np.repeat(np.arange(per_row.shape[0]), per_row)
+        starts = np.repeat(np.cumsum(per_row) - per_row, per_row)
+        cols = np.arange(rows.shape[0]) - starts + np.repeat(first, per_row)
+        pixel = (rows * width + cols)[surf.lanes // samples]
+    hits = np.bincount(pixel, minlength=count)
+    for c in range(2):
+        total = np.bincount(pixel, weights=surf.uv[:, c], minlength=count)
+        out.uv[:, c] = np.divide(total, hits, out=np.zeros(count), where=hits > 0)
 
 
 #: The largest integral shininess the compiled loops raise to by repeated squaring.

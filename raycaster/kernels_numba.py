@@ -317,6 +317,17 @@ def surface_point(
     shading normal (3), geometric normal (3)``, ``g`` the global triangle
     index; both normals are turned to face the viewer.
     """
+    g, t, px, py, pz, sx, sy, sz, gx, gy, gz, _, _ = surface_point_uv(
+        k, prim, t, u, v, gx, gy, gz, ox, oy, oz, dx, dy, dz, offsets, vertex_normals, flat, vertices, faces, placement
+    )
+    return g, t, px, py, pz, sx, sy, sz, gx, gy, gz
+
+
+@inline
+def surface_point_uv(
+    k, prim, t, u, v, gx, gy, gz, ox, oy, oz, dx, dy, dz, offsets, vertex_normals, flat, vertices, faces, placement
+):
+    """:func:`surface_point` and the hit's barycentric ``u, v`` on ``faces[g]`` (for its texture coordinates)."""
     g = offsets[k] + prim
     vx, vy, vz = -dx, -dy, -dz
     t, u, v, gx, gy, gz = exact_hit(g, k, ox, oy, oz, dx, dy, dz, vertices, faces, placement, t, u, v, gx, gy, gz)
@@ -353,15 +364,15 @@ def surface_point(
     px = ox + t * dx
     py = oy + t * dy
     pz = oz + t * dz
-    return g, t, px, py, pz, sx, sy, sz, gx, gy, gz
+    return g, t, px, py, pz, sx, sy, sz, gx, gy, gz, u, v
 
 
 @inline
 def surface_lane(
     i, geom, prim, bu, bv, ng, tfar, origins, directions, offsets, vertex_normals, flat, vertices, faces, placement
 ):
-    """:func:`surface_point` of hit ray ``i`` of a band's hit arrays (Embree's answers, float32)."""
-    return surface_point(
+    """:func:`surface_point_uv` of hit ray ``i`` of a band's hit arrays (Embree's answers, float32)."""
+    return surface_point_uv(
         geom[i], prim[i], np.float64(tfar[i]), np.float64(bu[i]), np.float64(bv[i]),
         np.float64(ng[i, 0]), np.float64(ng[i, 1]), np.float64(ng[i, 2]),
         np.float64(origins[i, 0]), np.float64(origins[i, 1]), np.float64(origins[i, 2]),
@@ -470,9 +481,13 @@ def shade_lane(px, py, pz, nx, ny, nz, vx, vy, vz, q, rho_a, rho_d, rho_s, alpha
 @jit
 def surface(
     geom, prim, bu, bv, ng, tfar, origins, directions, offsets, vertex_normals, flat, curved, material,
-    vertices, faces, placement,
+    vertices, faces, placement, keep_bary,
 ):  # fmt: skip
-    """:func:`surface_lane` over the lanes that hit; the arrays of ``raycaster.integrator._surface_numpy``."""
+    """:func:`surface_lane` over the lanes that hit; the arrays of ``raycaster.integrator._surface_numpy``.
+
+    With ``keep_bary``, ``bary`` (m, 2) holds each hit's barycentric ``u, v``
+    (a textured scene's UVs are interpolated with them); else it is (0, 2).
+    """
     n = geom.shape[0]
     m = 0
     for i in range(n):
@@ -487,14 +502,17 @@ def surface(
     tri = np.empty(m, np.int64)
     mat = np.empty(m, np.int32)
     refine = np.empty(m, np.bool_)
+    bary = np.empty((m if keep_bary else 0, 2))
     k = 0
     for i in range(n):
         if geom[i] < 0:
             continue
-        g, ti, px, py, pz, sx, sy, sz, gx, gy, gz = surface_lane(
+        g, ti, px, py, pz, sx, sy, sz, gx, gy, gz, bu_k, bv_k = surface_lane(
             i, geom, prim, bu, bv, ng, tfar, origins, directions, offsets, vertex_normals, flat,
             vertices, faces, placement,
         )  # fmt: skip
+        if keep_bary:
+            bary[k, 0], bary[k, 1] = bu_k, bv_k
         lanes[k] = i
         t[k] = ti
         point[k, 0], point[k, 1], point[k, 2] = px, py, pz
@@ -505,7 +523,7 @@ def surface(
         mat[k] = material[g]
         refine[k] = curved[g]
         k += 1
-    return lanes, t, point, normal, gnormal, obj, tri, mat, refine
+    return lanes, t, point, normal, gnormal, obj, tri, mat, refine, bary
 
 
 @jit
@@ -621,9 +639,9 @@ def render_band(
     stages run, so the image is theirs to the bit; what it saves is the Python
     between them (about 8 % of a 1024^2 render).
     """
-    lanes, _, point, normal, _, _, _, mat, _ = surface(
+    lanes, _, point, normal, _, _, _, mat, _, _ = surface(
         geom, prim, bu, bv, ng, tfar, origins, directions, offsets, vertex_normals, flat, curved, material,
-        vertices, faces, placement,
+        vertices, faces, placement, False,
     )  # fmt: skip
     ambient, diffuse, specular = shade(
         point, normal, lanes, directions, mat, rho_a, rho_d, rho_s, alpha, power, total_ambient, codes, table

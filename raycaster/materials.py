@@ -27,6 +27,10 @@ class Material:
         The Phong exponent ``alpha`` > 0.
     name : str
         The key under ``[materials]``, used in messages and the probe.
+    ambient_map, diffuse_map, specular_map : raycaster.textures.TextureMap or None
+        Textures that scale ``rho_a``, ``rho_d``, ``rho_s`` per hit (``rho_d = Kd x
+        texel``); a mesh file's materials have them (OBJ ``map_Kd``, glTF
+        ``baseColorTexture``).
     """
 
     ambient: np.ndarray = field(default_factory=_rgb)
@@ -34,6 +38,9 @@ class Material:
     specular: np.ndarray = field(default_factory=_rgb)
     shininess: float = 1.0
     name: str = "default"
+    ambient_map: object = None
+    diffuse_map: object = None
+    specular_map: object = None
 
     def __setattr__(self, name: str, value) -> None:
         # Coerced and checked on every assignment, not only at construction, so

@@ -7,6 +7,7 @@ a message naming the file.
 
 from __future__ import annotations
 
+import dataclasses
 import io
 from pathlib import Path
 
@@ -15,6 +16,7 @@ import numpy as np
 from .errors import SceneError
 from .meshcheck import check_mesh_file
 from .shapes import TriangleSet
+from .textures import has_maps
 from .transform import transform_normals, transform_points
 from .triangles import _checked_triangles, assemble_triangles, smooth_normals_of_parts
 
@@ -86,8 +88,16 @@ def _ascii_stl_renamed(path: Path, where: str) -> bytes | None:
 
 
 def _geometry_parts(path: Path, where: str):
-    """Yield ``(vertices, faces, normals_or_None, material_or_None)`` per geometry, in world space of the file."""
+    """Yield ``(vertices, faces, normals, material, uv)`` per geometry, in world space of the file.
+
+    ``normals`` and ``material`` are None where the file has none.
+
+    ``uv``: (V, 2) texture coordinates per vertex, where the file has them
+    (trimesh splits an OBJ's vertices at texture seams, one per ``v/vt`` pair).
+    """
     import trimesh
+
+    from .textures import TextureCache
 
     obj_materials, sources, file_type, resolvers = None, [str(path)], None, [None]
     if path.suffix.lower() == ".obj":
@@ -105,15 +115,16 @@ def _geometry_parts(path: Path, where: str):
         if renamed is not None:
             sources, file_type = [io.BytesIO(renamed)], "stl"
     cache: dict = {}  # one Material per MTL entry, however many groups use it
+    textures = TextureCache()  # one decoded image per file, however many entries name it
     for source, resolver in zip(sources, resolvers, strict=True):
         try:
             loaded = trimesh.load(source, file_type=file_type, force="scene", process=False, resolver=resolver)
         except Exception as exc:  # trimesh raises many types for a broken file
             raise SceneError(f"{where}: cannot read mesh file {path}: {exc}".rstrip(": ")) from None
-        yield from _loaded_parts(loaded, obj_materials, cache)
+        yield from _loaded_parts(loaded, obj_materials, cache, textures)
 
 
-def _loaded_parts(loaded, obj_materials, cache: dict):
+def _loaded_parts(loaded, obj_materials, cache: dict, textures=None):
     """:func:`_geometry_parts` for one scene trimesh loaded."""
     import trimesh
 
@@ -139,9 +150,14 @@ def _loaded_parts(loaded, obj_materials, cache: dict):
             entry = obj_materials.get(name)
             if entry is not None:
                 if entry.name not in cache:  # made once per entry, not once per group
-                    cache[entry.name] = entry.material()
+                    cache[entry.name] = entry.material(textures)
                 material = cache[entry.name]
-        yield vertices, faces, normals, material
+        uv = getattr(geom.visual, "uv", None)
+        if uv is not None:
+            uv = np.asarray(uv, dtype=np.float64)
+            if uv.shape != (vertices.shape[0], 2) or not np.isfinite(uv).all():
+                uv = None  # trimesh could not pair every vertex with one: the mesh has none
+        yield vertices, faces, normals, material, uv
 
 
 def load_mesh(path: Path, *, normals: str = "auto", where: str = "mesh") -> TriangleSet:
@@ -178,18 +194,23 @@ def _load_mesh(path: Path, normals: str, where: str) -> TriangleSet:
 
         return load_gltf_mesh(path, normals=normals, where=where)
     parts, grouped = [], []
-    for vertices, faces, file_normals, material in _geometry_parts(path, where):
+    for vertices, faces, file_normals, material, uv in _geometry_parts(path, where):
         keep, ids = _checked_triangles(vertices, faces, label)
         grouped.append(ids)
         if not keep.all():  # a clean file keeps every face: no 0.1-0.5 s copy of 5 M of them
             faces = faces[keep]
+        # Per corner, taken before the normals may merge vertices across a seam.
+        corner_uv = None if uv is None else uv[faces]
+        if corner_uv is None and material is not None and has_maps(material):
+            # Nowhere to look a texel up: the part has its material's colours alone.
+            material = dataclasses.replace(material, ambient_map=None, diffuse_map=None, specular_map=None)
         if normals == "flat":
             n = np.zeros_like(vertices)
         elif normals == "auto" and file_normals is not None and file_normals.shape == vertices.shape:
             n = file_normals
         else:
             n = None  # computed below, over every such part at once
-        parts.append((vertices, faces, n, material))
+        parts.append((vertices, faces, n, material, corner_uv))
     computed = [i for i, part in enumerate(parts) if part[2] is None]
     smoothed = (
         smooth_normals_of_parts([parts[i][:2] for i in computed], positions=[grouped[i] for i in computed])
@@ -197,7 +218,7 @@ def _load_mesh(path: Path, normals: str, where: str) -> TriangleSet:
         else []
     )
     for i, (vertices, faces, n) in zip(computed, smoothed, strict=True):
-        parts[i] = (vertices, faces, n, parts[i][3])
+        parts[i] = (vertices, faces, n, parts[i][3], parts[i][4])
     if sum(part[1].shape[0] for part in parts) == 0:
         raise SceneError(f"{where}: mesh file {path} has no triangles")
     return assemble_triangles(parts, flat=normals == "flat")

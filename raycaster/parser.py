@@ -33,10 +33,12 @@ from .materials import Material
 from .meshes import load_mesh
 from .scene import ImageSettings, Scene, SceneObject
 from .shapes import Box, Cone, Cylinder, Mesh, Plane, Sphere
+from .textures import FILTER_CHOICES
 from .transform import max_scale, rotate, scale, translate
 from .untrusted import ECHO_LIMIT, MAX_NESTING, TOML_SKIP, deepest_nesting, echo, nesting
 
 CAMERA_TYPES = ("perspective", "orthographic")
+
 SHAPE_TYPES = ("sphere", "box", "cylinder", "cone", "plane", "mesh")
 NORMALS_MODES = ("auto", "smooth", "flat", "exact")
 
@@ -58,6 +60,7 @@ SCHEMA: dict[str, dict[str, str]] = {
         "background": "linear RGB where no object is hit",
         "tessellation_tolerance": "largest projected gap between a surface and its triangles, in pixels",
         "seed": "seed of the sample jitter",
+        "texture_filter": "how texture maps are filtered: auto (each file's own), bilinear or nearest",
     },
     "camera": {
         "type": "the projection",
@@ -324,6 +327,7 @@ def _read_image(t: _Table) -> ImageSettings:
         background=t.rgb("background", defaults.background),
         tessellation_tolerance=t.number("tessellation_tolerance", defaults.tessellation_tolerance, lo=0, lo_open=True),
         seed=t.integer("seed", defaults.seed, lo=0),
+        texture_filter=t.string("texture_filter", defaults.texture_filter, choices=FILTER_CHOICES),
     )
 
 

@@ -181,6 +181,32 @@ def check_geometry_memory(triangles: int, where: str) -> None:
         )
 
 
+def check_texture_memory(width: int, height: int, channels: int, where: str) -> None:
+    """Raise :class:`TooLargeError` if a texture of this size would not fit in memory, before it is decoded.
+
+    A PNG of a few kilobytes can claim 100,000 x 100,000 pixels. Counted against
+    the same limit as a render (:func:`available_memory`), at
+    :data:`raycaster.textures.BYTES_PER_TEXEL` a texel.
+
+    Parameters
+    ----------
+    width, height, channels : int
+        The image's size as its header states it.
+    where : str
+        The file and key naming the texture, for the message.
+    """
+    from .textures import BYTES_PER_TEXEL
+
+    need = int(width) * int(height) * BYTES_PER_TEXEL
+    limit, source = available_memory()
+    if limit is not None and need > limit:
+        raise TooLargeError(
+            f"{width} x {height} texels need about {format_bytes(need)} of memory to decode, "
+            f"more than the {format_bytes(limit)} of {source}",
+            where,
+        )
+
+
 def parse_size(text: str) -> int:
     """``"2G"`` -> 2147483648; plain digits are bytes."""
     m = re.fullmatch(r"\s*(\d+(?:\.\d+)?)\s*([KMGT]?)i?B?\s*", text, re.IGNORECASE)

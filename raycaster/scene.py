@@ -53,6 +53,9 @@ class ImageSettings:
         and its triangles.
     seed : int
         Seed of the sample jitter (the same seed gives the same image).
+    texture_filter : {"auto", "bilinear", "nearest"}
+        How texture maps are filtered: ``auto`` takes each texture's own (a glTF
+        sampler's ``magFilter``; bilinear where the file says nothing).
     """
 
     width: int = 640
@@ -61,6 +64,7 @@ class ImageSettings:
     background: np.ndarray = field(default_factory=lambda: np.zeros(3))
     tessellation_tolerance: float = DEFAULT_TESSELLATION_TOLERANCE
     seed: int = 0
+    texture_filter: str = "auto"
 
     def __post_init__(self) -> None:
         self.background = np.asarray(self.background, dtype=np.float64).reshape(3)

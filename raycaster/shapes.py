@@ -50,6 +50,11 @@ class TriangleSet:
         Index into ``materials`` per triangle (meshes with their own materials).
     materials : list
         The mesh's own materials (:class:`raycaster.materials.Material`).
+    uv : (F, 3, 2) float64 or None
+        Texture coordinates at each triangle's three corners, in the order of
+        ``faces`` (per corner, not per vertex, so that smoothing normals, which
+        merges vertices by position, cannot merge across a texture seam); None
+        for a mesh without any. Triangles of a part without them have (0, 0).
     """
 
     vertices: np.ndarray
@@ -59,6 +64,7 @@ class TriangleSet:
     flat: bool = False
     face_material: np.ndarray | None = None
     materials: list = field(default_factory=list)
+    uv: np.ndarray | None = None
 
     @property
     def triangle_count(self) -> int:

@@ -263,15 +263,16 @@ def assemble_triangles(parts: list, *, flat: bool) -> TriangleSet:
 
     Parameters
     ----------
-    parts : list of ((V, 3) float, (F, 3) int, (V, 3) float, Material or None)
-        Each part's vertices, faces (indexing its own vertices), vertex normals
-        and material.
+    parts : list of ((V, 3) float, (F, 3) int, (V, 3) float, Material or None[, (F, 3, 2) float or None])
+        Each part's vertices, faces (indexing its own vertices), vertex normals,
+        material and, optionally, the texture coordinates at its faces' corners.
     flat : bool
         Shade with the geometric normal.
     """
     all_v, all_f, all_n, all_m = [], [], [], []
+    corner_uv = [part[4] if len(part) > 4 else None for part in parts]
     offset = 0
-    for vertices, faces, n, material in parts:
+    for vertices, faces, n, material, *_ in parts:
         length = np.linalg.norm(n, axis=1, keepdims=True)
         # Zero-length normals in a file are unusable; shading falls back to the
         # geometric normal where the interpolated one vanishes.
@@ -292,7 +293,18 @@ def assemble_triangles(parts: list, *, flat: bool) -> TriangleSet:
         flat=flat,
         face_material=face_material,
         materials=materials,
+        uv=_corner_uv(corner_uv, [part[1].shape[0] for part in parts]),
     )
+
+
+def _corner_uv(parts: list, counts: list[int]) -> np.ndarray | None:
+    """(F, 3, 2) float64 corner UVs of every part end to end ((0, 0) for a part without); None if none has any."""
+    if all(uv is None for uv in parts):
+        return None
+    return np.concatenate([
+        np.zeros((n, 3, 2)) if uv is None else np.asarray(uv, np.float64).reshape(n, 3, 2)
+        for uv, n in zip(parts, counts, strict=True)
+    ])  # fmt: skip
 
 
 def per_face_materials(parts: list) -> tuple[np.ndarray | None, list]:

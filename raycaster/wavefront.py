@@ -69,9 +69,11 @@ class MtlEntry:
     ns : float or None
     illum : int or None
     ignored : list of str
-        Statements the model has no place for (``map_Kd``, ``Ke``, ``d``, ...).
+        Statements the model has no place for (``Ke``, ``d``, ``bump``, ...).
     where : str
         ``file:line`` of the ``newmtl`` statement, for messages.
+    maps : dict of str to MapStatement
+        ``"map_ka"``, ``"map_kd"``, ``"map_ks"`` as written.
     """
 
     name: str
@@ -80,25 +82,126 @@ class MtlEntry:
     illum: int | None = None
     ignored: list[str] = field(default_factory=list)
     where: str = ""
+    maps: dict[str, MapStatement] = field(default_factory=dict)
 
-    def material(self) -> Material:
-        """The :class:`Material` this entry maps onto (see the module docstring)."""
+    def material(self, textures=None) -> Material:
+        """The :class:`Material` this entry maps onto (see the module docstring).
+
+        ``textures``, a :class:`raycaster.textures.TextureCache`, decodes the
+        entry's ``map_Ka``/``map_Kd``/``map_Ks`` (each file once); without it
+        the maps are left out.
+        """
         kd = self.colors.get("kd", np.array(DEFAULT_KD))
         ka = self.colors.get("ka", kd)
         ks = self.colors.get("ks", np.zeros(3))
         ns = DEFAULT_NS if self.ns is None else max(self.ns, MIN_NS)
         illum = DEFAULT_ILLUM if self.illum is None else self.illum
+        maps = {key: self._texture(key, textures) for key in _MAP_KEYS} if textures is not None else {}
+        map_kd, map_ks = maps.get("map_kd"), maps.get("map_ks")
+        # The ambient light reflects like the diffuse light where Ka is not given
+        # (rho_a = Kd), so there map_Kd textures it too; a given Ka takes map_Ka only.
+        map_ka = maps.get("map_ka") if "ka" in self.colors or "map_ka" in self.maps else map_kd
         if illum == 0:
             ka, kd, ks = kd, np.zeros(3), np.zeros(3)
+            map_ka, map_kd, map_ks = map_kd, None, None
         elif illum == 1:
-            ks = np.zeros(3)
+            ks, map_ks = np.zeros(3), None
         return Material(
             ambient=np.clip(ka, 0.0, 1.0),
             diffuse=np.clip(kd, 0.0, 1.0),
             specular=np.clip(ks, 0.0, 1.0),
             shininess=ns,
             name=self.name,
+            ambient_map=map_ka,
+            diffuse_map=map_kd,
+            specular_map=map_ks,
         )
+
+    def _texture(self, key: str, textures):
+        """The :class:`~raycaster.textures.TextureMap` of statement ``key``, or None (absent, or unusable)."""
+        from .textures import TextureMap
+
+        statement = self.maps.get(key)
+        if statement is None:
+            return None
+        image = textures.get(statement.path, f"{statement.where}: {statement.key}")
+        if image is None:
+            return None
+        wrap = "clamp" if statement.clamp else "repeat"
+        return TextureMap(image, wrap_s=wrap, wrap_t=wrap, filter="bilinear", flip_v=True)
+
+
+#: The texture statements that scale a coefficient (``rho_a``, ``rho_d``, ``rho_s``).
+_MAP_KEYS = ("map_ka", "map_kd", "map_ks")
+#: Options of a texture statement and how many values each takes (-o, -s and -t
+#: take one to three numbers).
+_MAP_OPTIONS = {
+    "-blendu": 1, "-blendv": 1, "-cc": 1, "-clamp": 1, "-mm": 2, "-texres": 1, "-bm": 1, "-boost": 1,
+    "-imfchan": 1, "-type": 1, "-o": 3, "-s": 3, "-t": 3,
+}  # fmt: skip
+
+
+@dataclass
+class MapStatement:
+    """One ``map_Kd``-like statement: its file and the options kept.
+
+    Attributes
+    ----------
+    key : str
+        As written (``map_Kd``).
+    path : Path
+        The image, relative to the MTL file's directory.
+    clamp : bool
+        ``-clamp on``: clamp instead of repeat.
+    ignored : list of str
+        Options the renderer does not honour (``-o``, ``-s``, ``-bm``, ...).
+    where : str
+        ``file:line``.
+    """
+
+    key: str
+    path: Path
+    clamp: bool = False
+    ignored: list[str] = field(default_factory=list)
+    where: str = ""
+
+
+def parse_map(key: str, words: list[str], directory: Path, where: str) -> MapStatement | None:
+    """A texture statement's options and file name (the rest of the line, spaces kept); None without a name.
+
+    Examples
+    --------
+    >>> m = parse_map("map_Kd", ["-clamp", "on", "-s", "2", "2", "my", "tex.png"], Path("d"), "a.mtl:3")
+    >>> m.path.as_posix(), m.clamp, m.ignored
+    ('d/my tex.png', True, ['-s'])
+    """
+    clamp, ignored, i = False, [], 0
+    while i < len(words) and words[i].lower() in _MAP_OPTIONS:
+        option = words[i].lower()
+        count = _MAP_OPTIONS[option]
+        values = []
+        i += 1
+        while len(values) < count and i < len(words) - 1:
+            if count == 3 and values and not _is_number(words[i]):
+                break  # -o, -s, -t take one to three numbers
+            values.append(words[i])
+            i += 1
+        if option == "-clamp":
+            clamp = bool(values) and values[0].lower() == "on"
+        elif option not in ("-blendu", "-blendv", "-texres"):
+            ignored.append(words[i - len(values) - 1])
+    name = " ".join(words[i:])
+    if not name:
+        return None
+    return MapStatement(key=key, path=directory / name, clamp=clamp, ignored=ignored, where=where)
+
+
+def _is_number(word: str) -> bool:
+    try:
+        float(word)
+    except ValueError:
+        return False
+    return True
 
 
 def normalize_name(name: str) -> str:
@@ -133,7 +236,7 @@ def _color(words: list[str], where: str, key: str) -> np.ndarray:
     return _XYZ_TO_RGB @ rgb if xyz else rgb
 
 
-def parse_mtl(text: str, label: str = "mtl") -> dict[str, MtlEntry]:
+def parse_mtl(text: str, label: str = "mtl", directory: Path | None = None) -> dict[str, MtlEntry]:
     """Parse the text of an MTL file.
 
     Parameters
@@ -141,6 +244,9 @@ def parse_mtl(text: str, label: str = "mtl") -> dict[str, MtlEntry]:
     text : str
     label : str
         The file, for messages (``label:line: key: what is wrong``).
+    directory : Path, optional
+        Where texture file names are relative to (the MTL's directory); default
+        the current directory.
 
     Returns
     -------
@@ -186,6 +292,10 @@ def parse_mtl(text: str, label: str = "mtl") -> dict[str, MtlEntry]:
             if len(words) != 1 or not re.fullmatch(r"\d+", words[0]) or int(words[0]) > 10:
                 raise SceneError(f"{where}: {key}: expected a whole number 0..10, got {echo(repr(' '.join(words)))}")
             current.illum = int(words[0])
+        elif low in _MAP_KEYS:
+            statement = parse_map(key, raw.split("#", 1)[0].split()[1:], directory or Path("."), where)
+            if statement is not None:
+                current.maps[low] = statement
         elif key not in current.ignored:
             current.ignored.append(key)
     return entries
@@ -389,7 +499,7 @@ def read_obj_materials(obj_path: Path, obj_text: str, where: str) -> ObjMaterial
         except OSError as exc:
             raise SceneError(f"{where}: cannot read material file {file}: {exc.strerror or exc}") from None
         try:
-            entries.update(parse_mtl(text, str(file)))
+            entries.update(parse_mtl(text, str(file), file.parent))
         except SceneError as exc:
             raise SceneError(f"{where}: {exc}") from None
     return ObjMaterials(entries=entries, usemtl=usemtl_names(obj_text), missing_files=list(missing))
