@@ -140,12 +140,21 @@ def probe_dict(probe: PixelProbe) -> dict:
             v=_vec(res.v),
             material={
                 "name": m.name,
-                "rho_a": _vec(m.ambient),
-                "rho_d": _vec(m.diffuse),
-                "rho_s": _vec(m.specular),
+                "rho_a": _vec(res.rho_a),
+                "rho_d": _vec(res.rho_d),
+                "rho_s": _vec(res.rho_s),
                 "alpha": m.shininess,
             },
+            uv=None if res.uv is None else _vec(res.uv),
         )
+        if res.texels:
+            # The texture's part: rho = the material's coefficient x the texel.
+            out["material"]["coefficients"] = {"rho_a": _vec(m.ambient), "rho_d": _vec(m.diffuse),
+                                               "rho_s": _vec(m.specular)}  # fmt: skip
+            out["texels"] = {
+                key: {"texel": _vec(texel), "file": getattr(m, f"{key}_map").image.path}
+                for key, texel in res.texels.items()
+            }
         lights = []
         for light, term in zip(probe.lights, res.lights, strict=True):
             lights.append(
@@ -201,10 +210,20 @@ def format_probe(probe: PixelProbe) -> str:
     lines += [
         f"hit       {res.object_name} ({probe.object_kind})  triangle {res.triangle}  t = {_f(res.t)}"
         f"  P = {_v(res.point)}",
-        f"material  {m.name}  rho_a = {_v(m.ambient)}  rho_d = {_v(m.diffuse)}  rho_s = {_v(m.specular)}"
+        f"material  {m.name}  rho_a = {_v(res.rho_a)}  rho_d = {_v(res.rho_d)}  rho_s = {_v(res.rho_s)}"
         f"  alpha = {_f(m.shininess)}",
-        f"n = {_v(res.normal)}  v = {_v(res.v)}",
     ]
+    if res.uv is not None:
+        lines.append(f"uv        {_v(res.uv)}")
+    names = {"ambient": ("rho_a", "Ka", m.ambient), "diffuse": ("rho_d", "Kd", m.diffuse),
+             "specular": ("rho_s", "Ks", m.specular)}  # fmt: skip
+    for key, texel in res.texels.items():
+        rho, coefficient, value = names[key]
+        lines.append(
+            f"texture   {rho} = {coefficient} x texel = {_v(value)} x {_v(texel)}"
+            f"  ({getattr(m, f'{key}_map').image.path})"
+        )
+    lines.append(f"n = {_v(res.normal)}  v = {_v(res.v)}")
     for light, term in zip(probe.lights, res.lights, strict=True):
         lines += [
             "",

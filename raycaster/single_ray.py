@@ -10,14 +10,14 @@ answer is the render's to the bit.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from .errors import SceneError
 from .film import Frame
 from .geometry import PreparedScene, prepare
-from .integrator import _band_views, _context, _shade_rays, shade_surface, trace
+from .integrator import _band_views, _context, _shade_rays, hit_coefficients, shade_surface, trace
 from .materials import Material
 from .options import RenderOptions
 from .scene import Scene
@@ -50,6 +50,14 @@ class RayResult:
         Per light: ``name``, ``type``, ``s``, ``r``, ``n_dot_s``, ``r_dot_v``,
         ``lambert``, ``phong``, ``attenuation``, ``spot``, ``ambient``,
         ``diffuse``, ``specular``.
+    uv : (2,) float64 or None
+        The hit's texture coordinates; None on a miss or where the mesh has none.
+    rho_a, rho_d, rho_s : (3,) float64 or None
+        The coefficients the shading used at the hit: the material's, times
+        its texels where it has texture maps. None on a miss.
+    texels : dict of str to (3,) float64
+        ``"ambient"``, ``"diffuse"``, ``"specular"``: the texel each map gave
+        (only the maps the material has).
     """
 
     hit: bool
@@ -66,6 +74,11 @@ class RayResult:
     diffuse: np.ndarray
     specular: np.ndarray
     lights: list[dict]
+    uv: np.ndarray | None = None
+    rho_a: np.ndarray | None = None
+    rho_d: np.ndarray | None = None
+    rho_s: np.ndarray | None = None
+    texels: dict = field(default_factory=dict)
 
 
 def shade_ray(
@@ -110,7 +123,7 @@ def shade_ray(
         prep = prepare(scene, prepared.width, prepared.height, options=options)
     d = d / length
     o = np.asarray(origin, dtype=np.float64).reshape(1, 3) - prep.origin
-    surf = trace(prep, o, d)
+    surf = trace(prep, o, d, want_uv=True)
     background = scene.image.background.astype(np.float64)
     if surf.lanes.size == 0:
         nan3 = np.full(3, np.nan)
@@ -129,6 +142,16 @@ def shade_ray(
             ambient, diffuse, specular = (out.ambient.astype(np.float64), out.diffuse.astype(np.float64),
                                           out.specular.astype(np.float64))  # fmt: skip
     k = int(surf.obj[0])
+    q = int(surf.material[0])
+    material = prep.materials[q]
+    rho = (prep.rho_a[q], prep.rho_d[q], prep.rho_s[q])
+    texels = {}
+    if prep.textured:
+        rho_a, rho_d, rho_s, found = hit_coefficients(prep, surf)
+        rho = (rho_a[0], rho_d[0], rho_s[0])
+        for key, attr in (("ambient", "ambient_map"), ("diffuse", "diffuse_map"), ("specular", "specular_map")):
+            if getattr(material, attr, None) is not None:
+                texels[key] = found[key][0]
     per_light = []
     for light, term in zip(scene.lights, terms, strict=True):
         per_light.append(
@@ -157,10 +180,15 @@ def shade_ray(
         object=k,
         object_name=scene.objects[k].name,
         triangle=int(surf.triangle[0]),
-        material=prep.materials[int(surf.material[0])],
+        material=material,
         color=ambient[0] + diffuse[0] + specular[0],
         ambient=ambient[0],
         diffuse=diffuse[0],
         specular=specular[0],
         lights=per_light,
+        uv=None if surf.uv is None else surf.uv[0].copy(),
+        rho_a=np.array(rho[0], np.float64),
+        rho_d=np.array(rho[1], np.float64),
+        rho_s=np.array(rho[2], np.float64),
+        texels=texels,
     )

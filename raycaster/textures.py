@@ -243,6 +243,9 @@ def decode_image(path: Path, where: str, *, srgb_default: bool = True) -> Textur
         if out.has_error:  # a colour space OIIO cannot convert from: sRGB, as 8-bit images are
             out = oiio.ImageBufAlgo.colorconvert(buf, _SRGB, _LINEAR)
         rgb = np.asarray(out.get_pixels(oiio.FLOAT), np.float32).reshape(h, w, 3)
+        # An integer image holds [0, 1]; OCIO's sRGB curve takes code 255 to
+        # 1.000024, which would make a white texel reflect more than it receives.
+        rgb = np.clip(rgb, 0.0, 1.0)
     if not np.all(np.isfinite(rgb)):
         rgb = np.nan_to_num(rgb, nan=0.0, posinf=0.0, neginf=0.0)
     rgb = np.ascontiguousarray(rgb, np.float32)
