@@ -7,7 +7,6 @@ a message naming the file.
 
 from __future__ import annotations
 
-import dataclasses
 import io
 from pathlib import Path
 
@@ -16,7 +15,6 @@ import numpy as np
 from .errors import SceneError
 from .meshcheck import check_mesh_file
 from .shapes import TriangleSet
-from .textures import has_maps
 from .transform import transform_normals, transform_points
 from .triangles import _checked_triangles, assemble_triangles, smooth_normals_of_parts
 
@@ -144,19 +142,22 @@ def _loaded_parts(loaded, obj_materials, cache: dict, textures=None):
             vertices = transform_points(matrix, vertices)
             if normals is not None:
                 normals = transform_normals(matrix, normals)
-        material = None
-        if obj_materials is not None:
-            name = getattr(getattr(geom.visual, "material", None), "name", None)
-            entry = obj_materials.get(name)
-            if entry is not None:
-                if entry.name not in cache:  # made once per entry, not once per group
-                    cache[entry.name] = entry.material(textures)
-                material = cache[entry.name]
         uv = getattr(geom.visual, "uv", None)
         if uv is not None:
             uv = np.asarray(uv, dtype=np.float64)
             if uv.shape != (vertices.shape[0], 2) or not np.isfinite(uv).all():
                 uv = None  # trimesh could not pair every vertex with one: the mesh has none
+        material = None
+        if obj_materials is not None:
+            name = getattr(getattr(geom.visual, "material", None), "name", None)
+            entry = obj_materials.get(name)
+            if entry is not None:
+                # Made once per entry, not once per group; its textures are decoded
+                # only for faces with UVs, as nothing else can look a texel up.
+                key = (entry.name, uv is not None)
+                if key not in cache:
+                    cache[key] = entry.material(textures if uv is not None else None)
+                material = cache[key]
         yield vertices, faces, normals, material, uv
 
 
@@ -201,9 +202,6 @@ def _load_mesh(path: Path, normals: str, where: str) -> TriangleSet:
             faces = faces[keep]
         # Per corner, taken before the normals may merge vertices across a seam.
         corner_uv = None if uv is None else uv[faces]
-        if corner_uv is None and material is not None and has_maps(material):
-            # Nowhere to look a texel up: the part has its material's colours alone.
-            material = dataclasses.replace(material, ambient_map=None, diffuse_map=None, specular_map=None)
         if normals == "flat":
             n = np.zeros_like(vertices)
         elif normals == "auto" and file_normals is not None and file_normals.shape == vertices.shape:

@@ -40,11 +40,11 @@ TINY = {
 def test_estimate_counts_the_frame_and_the_bands_in_flight():
     # 100 x 10 pixels, 4 samples: rows of 400 rays, 40 rows per 16384-ray band, so
     # one band holds the whole image (4000 rays); two threads cannot share it.
-    # The frame: 17 float32 channels (colour 3, alpha, depth, normal 3, ambient 3,
-    # diffuse 3, specular 3), and the EXR writer's interleaved copy of them.
+    # The frame: 19 float32 channels (colour 3, alpha, depth, normal 3, ambient 3,
+    # diffuse 3, specular 3, uv 2), and the EXR writer's interleaved copy of them.
     channels = sum(a.shape[-1] if a.ndim == 3 else 1 for a in vars(raycaster.Frame.empty(1, 1, np.zeros(3))).values()
                    if isinstance(a, np.ndarray))  # fmt: skip
-    assert channels == 17
+    assert channels == 19
     frame = 100 * 10 * channels * 4 * 2
     assert resources.estimate_render_bytes(100, 10, 4, threads=2) == frame + 4000 * resources.BYTES_PER_RAY
     # Streaming holds no frame, only the writer's chunk of rows (here the whole 10).
@@ -84,8 +84,8 @@ def test_a_render_too_large_for_the_machine_is_refused_before_any_work(monkeypat
     with pytest.raises(SceneError) as info:
         render(scene, 200_000, 200_000, 1, 2)
     message = str(info.value)
-    # 4e10 pixels x (68-byte frame + 68-byte EXR copy) = 5.44e12 bytes = 4.95 TiB.
-    assert message.startswith("image: 200000 x 200000 pixels at 1 sample per pixel need about 4.9 TiB of memory, ")
+    # 4e10 pixels x (76-byte frame + 76-byte EXR copy: 19 float32 channels) = 6.08e12 bytes = 5.53 TiB.
+    assert message.startswith("image: 200000 x 200000 pixels at 1 sample per pixel need about 5.5 TiB of memory, ")
     assert re.search(r"more than the [\d.]+ [KMGT]iB of (available memory|this container's memory limit); ", message)
 
 

@@ -109,8 +109,11 @@ def test_mtl_illum_models():
     assert m["bright"].shininess == 20
 
 
-def test_mtl_records_what_it_ignores():
-    assert parse_mtl(MTL)["bright"].ignored == ["map_Kd"]
+def test_mtl_records_what_it_ignores_and_its_texture_maps():
+    entry = parse_mtl(MTL)["bright"]
+    assert entry.ignored == []
+    assert list(entry.maps) == ["map_kd"] and entry.maps["map_kd"].path.name == "texture.png"
+    assert parse_mtl("newmtl m\nKd 1 1 1\nbump b.png\nKe 1 0 0\n")["m"].ignored == ["bump", "Ke"]
 
 
 def test_mtl_xyz_colour_is_converted_to_linear_rgb():

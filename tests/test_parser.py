@@ -980,6 +980,7 @@ FULL_SCENES = [
     background = [0.1, 0.2, 0.3]
     tessellation_tolerance = 0.5
     seed = 3
+    texture_filter = "nearest"
 
     [camera]
     type = "perspective"
