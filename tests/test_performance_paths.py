@@ -25,7 +25,7 @@ from raycaster.options import RenderOptions
 
 #: Scenes that cover every light type, both cameras, curved primitives (refined,
 #: unfused path) and a mesh (fused path).
-SCENE_NAMES = ["lecture", "mesh", "spotlight", "colored-lights", "directional", "orthographic", "spot-penumbra"]
+SCENE_NAMES = ["lecture", "mesh", "spotlight", "colored-lights", "directional", "orthographic", "spot-penumbra", "textured"]
 needs_numba = pytest.mark.skipif(kernels.get() is None, reason="numba is not installed (or RAYCASTER_NUMBA=0)")
 
 
