@@ -113,6 +113,7 @@ class Frame:
         Texture coordinates: the mean over a pixel's samples that hit. Written
         where some material of the scene has a texture map; 0 elsewhere, and
         everywhere in a scene without textures (whose render never works UVs out).
+        Optional when a frame is made by hand (zeros).
     metadata : dict
         Camera matrices and render settings, written into the EXR header.
     """
@@ -124,8 +125,14 @@ class Frame:
     ambient: np.ndarray
     diffuse: np.ndarray
     specular: np.ndarray
-    uv: np.ndarray
+    uv: np.ndarray | None = None
     metadata: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        # A frame made from passes of its own (read from an EXR, say) before the uv
+        # pass existed: zeros, as a render without textures writes.
+        if self.uv is None:
+            self.uv = np.zeros((*np.shape(self.color)[:2], 2), np.float32)
 
     @property
     def width(self) -> int:

@@ -67,7 +67,8 @@ def globe_obj(nu: int = 64, nv: int = 32) -> str:
         theta = np.pi * i / nv
         for j in range(nu + 1):
             phi = 2 * np.pi * j / nu
-            lines.append(f"vn {np.sin(theta) * np.cos(phi):.6f} {-np.cos(theta):.6f} {-np.sin(theta) * np.sin(phi):.6f}")
+            nx, ny, nz = np.sin(theta) * np.cos(phi), -np.cos(theta), -np.sin(theta) * np.sin(phi)
+            lines.append(f"vn {nx:.6f} {ny:.6f} {nz:.6f}")
     lines.append("usemtl globe")
     for i in range(nv):
         for j in range(nu):

@@ -21,11 +21,14 @@ from conftest import PASSES, SCENES, assert_finite, assert_same_frame, assert_va
 
 import raycaster
 from raycaster import integrator, kernels, schedule
+from raycaster.film import FRAME_CHANNELS
 from raycaster.options import RenderOptions
 
 #: Scenes that cover every light type, both cameras, curved primitives (refined,
-#: unfused path) and a mesh (fused path).
-SCENE_NAMES = ["lecture", "mesh", "spotlight", "colored-lights", "directional", "orthographic", "spot-penumbra", "textured"]
+#: unfused path), a mesh (fused path) and texture maps (the staged path with UVs).
+SCENE_NAMES = [
+    "lecture", "mesh", "spotlight", "colored-lights", "directional", "orthographic", "spot-penumbra", "textured"
+]  # fmt: skip
 needs_numba = pytest.mark.skipif(kernels.get() is None, reason="numba is not installed (or RAYCASTER_NUMBA=0)")
 
 
@@ -339,7 +342,7 @@ class _RecordingEXR:
         self.closed = False
 
     def write_scanlines(self, row0, row1, z, data) -> bool:
-        assert data.shape == (row1 - row0, 640, 17) and data.dtype == np.float32
+        assert data.shape == (row1 - row0, 640, FRAME_CHANNELS) and data.dtype == np.float32
         self.writes.append((row0, row1))
         return self.fail_at is None or row0 < self.fail_at
 

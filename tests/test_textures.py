@@ -327,7 +327,8 @@ def test_a_texture_too_large_for_memory_is_refused(tmp_path):
     path = quad_scene(tmp_path, mtl="newmtl tex\nKd 1 1 1\nmap_Kd big.png\n")
     os.environ["RAYCASTER_MEMORY_LIMIT"] = "1M"
     try:
-        with pytest.raises(SceneError, match=r"big\.png.*512 x 512 texels need about 12\.0 MiB.*RAYCASTER_MEMORY_LIMIT"):
+        expected = r"big\.png.*512 x 512 texels need about 12\.0 MiB.*RAYCASTER_MEMORY_LIMIT"
+        with pytest.raises(SceneError, match=expected):
             raycaster.load_scene(path)
     finally:
         del os.environ["RAYCASTER_MEMORY_LIMIT"]
@@ -491,7 +492,8 @@ def test_box_textured_repeats_its_texture_over_uvs_up_to_six(shared_data, tmp_pa
 def test_probe_shows_the_uv_and_the_texel(tmp_path):
     codes = asymmetric_codes()
     write_png(tmp_path / "tex.png", codes)
-    path = quad_scene(tmp_path, mtl="newmtl tex\nKa 0 0 0\nKd 1 1 1\nmap_Kd tex.png\n", extra_image='texture_filter = "nearest"')
+    mtl = "newmtl tex\nKa 0 0 0\nKd 1 1 1\nmap_Kd tex.png\n"
+    path = quad_scene(tmp_path, mtl=mtl, extra_image='texture_filter = "nearest"')
     result = _cli("probe", str(path), "5", "41", "--json", cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     data = json.loads(result.stdout)
