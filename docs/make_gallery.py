@@ -1,4 +1,4 @@
-"""Regenerate docs/gallery.md and docs/gallery/*.png: every scene in scenes/, and the lecture's panels.
+"""Regenerate docs/gallery.md and docs/gallery/*.png: every scene in scenes/, the lecture's panels, texture maps.
 
 Run from anywhere::
 
@@ -122,6 +122,20 @@ def main() -> None:
     for name, label in [("normal", "Normals, as 0.5 n + 0.5"), ("depth", "Depth, near white to far grey")]:
         sections.append(entry(label, passes, f"lecture-figure2-{name}.png", ["--pass", name]))
 
+    textured = SCENES / "textured.toml"
+    sections.append("## Texture maps\n")
+    sections.append(
+        entry(
+            "Diffuse pass: `rho_d = Kd x texel`",
+            textured,
+            "textured-diffuse.png",
+            ["--pass", "diffuse"],
+            "`scenes/textured.toml`: OBJ `map_Kd` on a globe and a floor whose UVs run to 4 (the texture "
+            "repeats); see [formats.md](formats.md#texture-maps).",
+        )
+    )
+    sections.append(entry("UV pass: `u` as red, `v` as green, each wrapped into [0, 1)", textured, "textured-uv.png",
+                          ["--pass", "uv"]))  # fmt: skip
     sections.append("## Every scene in `scenes/`\n")
     for scene in sorted(p for p in SCENES.iterdir() if p.suffix in SCENE_SUFFIXES):
         sections.append(entry(scene.name, scene, f"{scene.stem}.png", size_args(scene), describe(scene)))

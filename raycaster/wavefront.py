@@ -19,6 +19,10 @@ The mapping onto :class:`raycaster.materials.Material` (``docs/formats.md``)::
              illum 3..10 (mirror, glass, ...) keep their local part, as 2
 
 Every coefficient is clamped to [0, 1], the range the lecture gives them.
+Texture maps scale them per hit (:mod:`raycaster.textures`)::
+
+    map_Kd -> rho_d = Kd x texel      map_Ks -> rho_s = Ks x texel
+    map_Ka -> rho_a = Ka x texel      (no map_Ka and no Ka: map_Kd, as rho_a = Kd)
 """
 
 from __future__ import annotations
