@@ -171,11 +171,15 @@ def check_geometry_memory(triangles: int, where: str) -> None:
     where : str
         The file and accessor or key, for the message.
     """
-    need = int(triangles) * BYTES_PER_TRIANGLE
+    _refuse_over_limit(int(triangles) * BYTES_PER_TRIANGLE, f"{triangles} triangles", "load", where)
+
+
+def _refuse_over_limit(need: int, what: str, step: str, where: str) -> None:
+    """Raise :class:`TooLargeError` (``"<what> need about N of memory to <step>, more than ..."``) over the limit."""
     limit, source = available_memory()
     if limit is not None and need > limit:
         raise TooLargeError(
-            f"{triangles} triangles need about {format_bytes(need)} of memory to load, "
+            f"{what} need about {format_bytes(need)} of memory to {step}, "
             f"more than the {format_bytes(limit)} of {source}",
             where,
         )
@@ -197,14 +201,7 @@ def check_texture_memory(width: int, height: int, channels: int, where: str) -> 
     """
     from .textures import BYTES_PER_TEXEL
 
-    need = int(width) * int(height) * BYTES_PER_TEXEL
-    limit, source = available_memory()
-    if limit is not None and need > limit:
-        raise TooLargeError(
-            f"{width} x {height} texels need about {format_bytes(need)} of memory to decode, "
-            f"more than the {format_bytes(limit)} of {source}",
-            where,
-        )
+    _refuse_over_limit(int(width) * int(height) * BYTES_PER_TEXEL, f"{width} x {height} texels", "decode", where)
 
 
 def parse_size(text: str) -> int:

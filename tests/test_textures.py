@@ -109,11 +109,9 @@ f 1/1/1 3/3/1 4/4/1
 """
 
 
-def quad_scene(tmp_path: Path, *, mtl: str, width: int = 64, height: int = 32, extra_image: str = "") -> Path:
-    """An orthographic view of the quad [-1, 1]^2 (window = the quad), lit head-on by a white directional light."""
-    (tmp_path / "quad.obj").write_text(QUAD_OBJ)
-    (tmp_path / "quad.mtl").write_text(mtl)
-    scene = tmp_path / "scene.toml"
+def ortho_scene(folder: Path, mesh: str, *, width: int, height: int, extra_image: str = "", light: str) -> Path:
+    """An orthographic view of the square [-1, 1]^2 in z = 0 (the window is the square), with one directional light."""
+    scene = folder / "scene.toml"
     scene.write_text(
         f"""[image]
 width = {width}
@@ -128,16 +126,22 @@ window = [-1, 1, -1, 1]
 [[lights]]
 type = "directional"
 direction = [0, 0, -1]
-ambient = [0.25, 0.25, 0.25]
-diffuse = [1, 1, 1]
-specular = [1, 1, 1]
+{light}
 
 [[objects]]
 shape = "mesh"
-file = "quad.obj"
+file = "{mesh}"
 """
     )
     return scene
+
+
+def quad_scene(tmp_path: Path, *, mtl: str, width: int = 64, height: int = 32, extra_image: str = "") -> Path:
+    """The OBJ quad over the window, lit head-on by a white directional light (I_a = 0.25, I_d = I_s = 1)."""
+    (tmp_path / "quad.obj").write_text(QUAD_OBJ)
+    (tmp_path / "quad.mtl").write_text(mtl)
+    light = "ambient = [0.25, 0.25, 0.25]\ndiffuse = [1, 1, 1]\nspecular = [1, 1, 1]"
+    return ortho_scene(tmp_path, "quad.obj", width=width, height=height, extra_image=extra_image, light=light)
 
 
 def pixel_uv(width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
@@ -360,26 +364,7 @@ def _gltf_quad(tmp_path: Path, *, uv0, uv1=None, texcoord=0, sampler=None, facto
 
 
 def _mesh_scene(tmp_path: Path, mesh: Path, width: int, height: int) -> Path:
-    path = tmp_path / "gltf-scene.toml"
-    path.write_text(
-        f"""[image]
-width = {width}
-height = {height}
-[camera]
-type = "orthographic"
-eye = [0, 0, 5]
-look_at = [0, 0, 0]
-window = [-1, 1, -1, 1]
-[[lights]]
-type = "directional"
-direction = [0, 0, -1]
-diffuse = [1, 1, 1]
-[[objects]]
-shape = "mesh"
-file = "{mesh.name}"
-"""
-    )
-    return path
+    return ortho_scene(tmp_path, mesh.name, width=width, height=height, light="diffuse = [1, 1, 1]")
 
 
 CORNERS = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)  # at quad()'s corners (-,-), (+,-), (+,+), (-,+)
