@@ -39,7 +39,7 @@ from .materials import Material
 from .options import RenderOptions, resolve
 from .scene import Scene, SceneObject, object_tolerance
 from .shapes import CURVED, Mesh, Shape, TriangleSet
-from .textures import has_maps
+from .textures import FILTER_CHOICES, has_maps
 from .transform import transform_normals, transform_points
 from .triangles import _corner_uv
 
@@ -339,6 +339,11 @@ class SceneCache:
         self._geometry = geom
 
         materials = [scene.materials[s] if isinstance(s, str) else s for s in geom.material_slots]
+        texture_filter = getattr(scene.image, "texture_filter", "auto")
+        if texture_filter not in FILTER_CHOICES:
+            raise SceneError(
+                f"image.texture_filter: expected one of {', '.join(FILTER_CHOICES)}, got {texture_filter!r}"
+            )
         placement = np.array([o.transform[:3] for o in scene.objects], np.float64).reshape(-1, 3, 4)
         placement[:, :, 3] -= origin
         return PreparedScene(
@@ -367,7 +372,7 @@ class SceneCache:
             options=options,
             uv=geom.uv,
             textured=any(has_maps(m) for m in materials),
-            texture_filter=getattr(scene.image, "texture_filter", "auto"),
+            texture_filter=texture_filter,
         )
 
     def _place(self, scene, tess_keys, tris_list, origin, options):

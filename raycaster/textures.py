@@ -33,6 +33,7 @@ from __future__ import annotations
 import os
 import tempfile
 import warnings
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -270,11 +271,19 @@ def decode_bytes(data: bytes, suffix: str, label: str, where: str) -> TextureIma
     return image
 
 
+#: Every decoded file still in use anywhere in the process, by (resolved path,
+#: modification time, size): two mesh files (or two loads of one scene) naming one
+#: texture share its texels, and a file changed on disk is decoded afresh.
+_LIVE: weakref.WeakValueDictionary = weakref.WeakValueDictionary()
+
+
 @dataclass
 class TextureCache:
     """One decoded image per file for one loader call: materials that share a file share its texels.
 
-    A file that could not be used is remembered too, so its warning is given once.
+    A file that could not be used is remembered too, so its warning is given
+    once per load. Images still held from an earlier load of the same unchanged
+    file are shared, not decoded again.
     """
 
     images: dict = field(default_factory=dict)
@@ -286,8 +295,18 @@ class TextureCache:
         except (OSError, RuntimeError, ValueError):
             key = Path(path)
         if key not in self.images:
-            self.decodes += 1
-            self.images[key] = decode_image(Path(path), where)
+            try:
+                st = os.stat(key)
+                live_key = (str(key), st.st_mtime_ns, st.st_size)
+            except (OSError, ValueError):
+                live_key = None
+            image = _LIVE.get(live_key) if live_key is not None else None
+            if image is None:
+                self.decodes += 1
+                image = decode_image(Path(path), where)
+                if image is not None and live_key is not None:
+                    _LIVE[live_key] = image
+            self.images[key] = image
         return self.images[key]
 
     def get_bytes(self, key, data_fn, label: str, where: str) -> TextureImage | None:

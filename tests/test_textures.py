@@ -237,16 +237,30 @@ def test_compiled_and_numpy_paths_agree_on_textures(tmp_path, samples, monkeypat
 
 
 def test_a_texture_shared_by_two_materials_is_decoded_once(monkeypatch):
+    import weakref
+
     from raycaster import textures
 
     calls = []
     decode = textures.decode_image
     monkeypatch.setattr(textures, "decode_image", lambda path, where, **kw: calls.append(path) or decode(path, where))
+    monkeypatch.setattr(textures, "_LIVE", weakref.WeakValueDictionary())  # nothing left from other tests
     scene = raycaster.load_scene(SCENES / "textured.toml")
     floor = scene.objects[0].shape.triangles.materials
     assert sorted(m.name for m in floor) == ["left", "right"]
     assert floor[0].diffuse_map.image is floor[1].diffuse_map.image
     assert sorted(Path(p).name for p in calls) == ["floor.png", "globe.png"]
+    # Loaded again while the first is alive: the same texels, nothing decoded.
+    again = raycaster.load_scene(SCENES / "textured.toml")
+    assert again.objects[0].shape.triangles.materials[0].diffuse_map.image is floor[0].diffuse_map.image
+    assert len(calls) == 2
+
+
+def test_a_bad_texture_filter_is_refused():
+    scene = raycaster.load_scene(SCENES / "textured.toml")
+    scene.image.texture_filter = "trilinear"
+    with pytest.raises(SceneError, match=r"image\.texture_filter: expected one of auto, bilinear, nearest"):
+        raycaster.render(scene, 8, 8)
 
 
 def test_an_untextured_scene_never_looks_at_a_texture(monkeypatch):
