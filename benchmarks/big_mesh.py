@@ -193,7 +193,7 @@ def split(ply: Path, scene_path: Path, threads: int) -> list[tuple[str, float]]:
     step("numba: first calls of the mesh kernels (a tetrahedron)", warm)
 
     step("file check (`meshcheck.check_mesh_file`)", meshcheck.check_mesh_file, ply, "mesh")
-    (vertices, faces, _, _), *_ = step("trimesh load (`process=False`)", lambda: list(meshes._geometry_parts(ply, "m")))
+    (vertices, faces, *_), *_ = step("trimesh load (`process=False`)", lambda: list(meshes._geometry_parts(ply, "m")))
     keep, ids = step("checks (`validate_triangles`)", triangles._checked_triangles, vertices, faces, "m")
     faces = faces[keep]
     ((v, f, n),) = step("smooth normals", triangles.smooth_normals_of_parts, [(vertices, faces)], positions=[ids])
