@@ -92,8 +92,10 @@ def main() -> None:
     OUT.mkdir(exist_ok=True)
     for old in OUT.glob("*.png"):
         old.unlink()
-    render([str(SCENES / "lecture.toml"), "-o", str(OUT / "warmup.png"), "--width", "32", "--height", "12"])
-    (OUT / "warmup.png").unlink()
+    # Untextured scenes and textured ones take different compiled loops: warm up both.
+    for warm in ("lecture.toml", "textured.toml"):
+        render([str(SCENES / warm), "-o", str(OUT / "warmup.png"), "--width", "32", "--height", "12"])
+        (OUT / "warmup.png").unlink()
 
     lecture, passes = SCENES / "lecture.toml", SCENES / "lecture-passes.toml"
     sections = [
