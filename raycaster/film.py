@@ -162,9 +162,17 @@ class Frame:
 
     @classmethod
     def allocate(cls, height: int, width: int) -> Frame:
-        """A frame of uninitialised float32 passes, for a renderer that writes every pixel."""
+        """A frame of uninitialised float32 passes, for a renderer that writes every pixel.
+
+        But for ``uv``, which is zeros: only a textured scene's render writes it,
+        and ``np.zeros`` costs nothing until a page is touched (the system's
+        zeroed pages), so an untextured render pays neither a pass over it nor
+        its page faults.
+        """
         return cls(**{
-            name: np.empty((height, width) if channels == 1 else (height, width, channels), np.float32)
+            name: (np.zeros if name == "uv" else np.empty)(
+                (height, width) if channels == 1 else (height, width, channels), np.float32
+            )
             for name, channels in PASS_CHANNELS
         })  # fmt: skip
 

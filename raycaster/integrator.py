@@ -541,7 +541,13 @@ def _render_band(
     local: bool = False,
     ctx: _BandContext | None = None,
 ) -> None:
-    """Render rows ``row0 .. row1 - 1`` into ``frame`` (or, with ``local``, into all of a band-sized frame)."""
+    """Render rows ``row0 .. row1 - 1`` into ``frame`` (or, with ``local``, into all of a band-sized frame).
+
+    Every pixel of every pass is written but ``uv``, which only a textured
+    scene writes: in an untextured one it must be 0 already
+    (:meth:`Frame.allocate` gives zeros; :func:`raycaster.schedule.render`
+    clears a frame it is given).
+    """
     ctx = ctx or _context(prep)
     out = _band_views(frame, 0, row1 - row0) if local else _band_views(frame, row0, row1)
     if ctx.direct_scene is not None and samples == 1:
@@ -554,8 +560,7 @@ def _render_band(
             ctx.basis[2], prep.scene.image.background,
             out.color, out.alpha, out.depth, out.normal, out.ambient, out.diffuse, out.specular,
         )  # fmt: skip
-        out.uv[:] = 0.0  # an untextured scene (the only kind this path sees) has no UV pass
-        return
+        return  # an untextured scene (the only kind this path sees): its uv pass stays 0
     origins, directions, first, last = _band_rays(prep, row0, row1, samples, seed, ctx)
     if origins.shape[0] == 0:  # culled whole
         out.fill_misses(prep.scene.image.background)
@@ -601,8 +606,7 @@ def _shade_rays(
             eye, w, background, first, last, width, prep.vertices, prep.faces, prep.placement,
             out.color, out.alpha, out.depth, out.normal, out.ambient, out.diffuse, out.specular,
         )  # fmt: skip
-        out.uv[:] = 0.0  # untextured: no UV pass
-        return
+        return  # untextured: the uv pass stays 0
     surf = trace(prep, origins, directions)
     ambient, diffuse, specular, _ = shade_surface(prep, surf, directions, ctx=ctx)
     _film_uv(surf, samples, count, out, None if spans is None else (first, last, width))

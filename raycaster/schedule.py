@@ -125,8 +125,11 @@ def render(
         width, height, samples, threads=threads, band_pixels=options.band_pixels, streaming=out is not None
     )
     prepared = prepare(scene, width, height, options=options)
-    # Every pixel is written by its band, so the passes need no filling first.
+    # Every pixel is written by its band, so the passes need no filling first,
+    # but for uv, which only a textured scene writes (a given frame may hold one's).
     frame = Frame.allocate(height, width) if out is None else out
+    if out is not None and not prepared.textured:
+        out.uv[:] = 0.0
     bands = _bands(width, height, samples, options.band_pixels)
     cancel = cancel or threading.Event()
     ctx = _context(prepared)

@@ -521,3 +521,13 @@ def test_the_uv_pass_is_written_to_the_exr(tmp_path):
     np.testing.assert_allclose(data[..., names.index("uv.U")], u, atol=1e-6)
     np.testing.assert_allclose(data[..., names.index("uv.V")], v, atol=1e-6)
     assert _cli("render", str(path), "-o", "uv.png", "--pass", "uv", cwd=tmp_path).returncode == 0
+
+
+def test_a_reused_frame_keeps_no_uv_of_an_earlier_textured_render():
+    textured = raycaster.load_scene(SCENES / "textured.toml")
+    frame = raycaster.render(textured, 48, 36, 1)
+    assert frame.uv.any()
+    plain = raycaster.load_scene(SCENES / "mesh.toml")
+    again = raycaster.render(plain, 48, 36, 1, out=frame)
+    assert again is frame and not frame.uv.any()
+    np.testing.assert_array_equal(frame.color, raycaster.render(plain, 48, 36, 1).color)
