@@ -176,16 +176,17 @@ def trace(
     kern = kernels.get(prep.options)
     want_uv = (prep.textured if want_uv is None else want_uv) and prep.uv.shape[0] > 0
     if kern is not None and hits.t.shape[0]:
-        lanes, t, point, n, ng, obj, tri, mat, refine, bary = kern.surface(
+        lanes, t, point, n, ng, obj, tri, mat, refine, uv = kern.surface(
             hits.geom, hits.prim, hits.u, hits.v, hits.ng, hits.t, o, d,
             prep.offsets, prep.vertex_normals, prep.flat, prep.curved, prep.material,
-            prep.vertices, prep.faces, prep.placement, want_uv,
+            prep.vertices, prep.faces, prep.placement, prep.uv, want_uv,
         )  # fmt: skip
     else:
         lanes, t, point, n, ng, obj, tri, mat, refine, bary = _surface_numpy(prep, hits, o, d)
+        uv = hit_uv(prep, prep.offsets[obj] + tri, bary) if want_uv else None
     if refine.any():
         _refine_curved(prep, o, d, lanes, t, point, n, obj, refine)
-    uv = hit_uv(prep, prep.offsets[obj] + tri, bary) if want_uv else None
+    uv = uv if want_uv else None
     return SurfaceHits(
         lanes=lanes, t=t, point=point, normal=n, geometric_normal=ng, obj=obj, triangle=tri, material=mat, uv=uv
     )
@@ -270,7 +271,7 @@ def hit_coefficients(prep: PreparedScene, surf: SurfaceHits):
     the scene has none).
     """
     uv = surf.uv if surf.uv is not None else np.zeros((surf.material.shape[0], 2))
-    return textures.hit_coefficients(prep, surf.material, uv, prep.texture_filter)
+    return textures.hit_coefficients(prep, surf.material, uv, prep.texture_filter, kernels.get(prep.options))
 
 
 def _phong(prep: PreparedScene, surf: SurfaceHits, d: np.ndarray, *, keep_terms: bool, coefficients=None):

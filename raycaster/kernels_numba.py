@@ -481,12 +481,13 @@ def shade_lane(px, py, pz, nx, ny, nz, vx, vy, vz, q, rho_a, rho_d, rho_s, alpha
 @jit
 def surface(
     geom, prim, bu, bv, ng, tfar, origins, directions, offsets, vertex_normals, flat, curved, material,
-    vertices, faces, placement, keep_bary,
+    vertices, faces, placement, uv_table, want_uv,
 ):  # fmt: skip
     """:func:`surface_lane` over the lanes that hit; the arrays of ``raycaster.integrator._surface_numpy``.
 
-    With ``keep_bary``, ``bary`` (m, 2) holds each hit's barycentric ``u, v``
-    (a textured scene's UVs are interpolated with them); else it is (0, 2).
+    With ``want_uv``, ``uv`` (m, 2) holds each hit's texture coordinates,
+    ``raycaster.integrator.hit_uv`` of its barycentrics and the corner UVs
+    ``uv_table`` (F, 3, 2); else it is (0, 2).
     """
     n = geom.shape[0]
     m = 0
@@ -502,7 +503,7 @@ def surface(
     tri = np.empty(m, np.int64)
     mat = np.empty(m, np.int32)
     refine = np.empty(m, np.bool_)
-    bary = np.empty((m if keep_bary else 0, 2))
+    uv = np.empty((m if want_uv else 0, 2))
     k = 0
     for i in range(n):
         if geom[i] < 0:
@@ -511,8 +512,10 @@ def surface(
             i, geom, prim, bu, bv, ng, tfar, origins, directions, offsets, vertex_normals, flat,
             vertices, faces, placement,
         )  # fmt: skip
-        if keep_bary:
-            bary[k, 0], bary[k, 1] = bu_k, bv_k
+        if want_uv:
+            w0 = 1.0 - bu_k - bv_k
+            for c in range(2):
+                uv[k, c] = w0 * uv_table[g, 0, c] + bu_k * uv_table[g, 1, c] + bv_k * uv_table[g, 2, c]
         lanes[k] = i
         t[k] = ti
         point[k, 0], point[k, 1], point[k, 2] = px, py, pz
@@ -523,7 +526,7 @@ def surface(
         mat[k] = material[g]
         refine[k] = curved[g]
         k += 1
-    return lanes, t, point, normal, gnormal, obj, tri, mat, refine, bary
+    return lanes, t, point, normal, gnormal, obj, tri, mat, refine, uv
 
 
 @jit
@@ -622,6 +625,10 @@ def film(
         )  # fmt: skip
 
 
+#: The corner UVs the fused loop never reads.
+_NO_UV = np.zeros((0, 3, 2))
+
+
 @jit
 def render_band(
     samples, geom, prim, bu, bv, ng, tfar, origins, directions,
@@ -641,7 +648,7 @@ def render_band(
     """
     lanes, _, point, normal, _, _, _, mat, _, _ = surface(
         geom, prim, bu, bv, ng, tfar, origins, directions, offsets, vertex_normals, flat, curved, material,
-        vertices, faces, placement, False,
+        vertices, faces, placement, _NO_UV, False,
     )  # fmt: skip
     ambient, diffuse, specular = shade(
         point, normal, lanes, directions, mat, rho_a, rho_d, rho_s, alpha, power, total_ambient, codes, table
@@ -756,6 +763,70 @@ def render_band_direct(
                     pix, 1, 1, acc, sx, sy, sz, min(np.inf, depth), background,
                     color_out, alpha_out, depth_out, normal_out, ambient_out, diffuse_out, specular_out,
                 )  # fmt: skip
+
+
+# -- Texture maps ----------------------------------------------------------------------------
+
+
+@inline
+def _wrap_texel(i, n, mode):
+    """:func:`raycaster.textures._wrap` of one index: mode 0 repeat, 1 clamp, 2 mirror."""
+    if mode == 1:
+        return min(max(i, 0), n - 1)
+    if mode == 2:
+        k = i % (2 * n)  # Python's modulo, as np.mod: never negative for n > 0
+        return 2 * n - 1 - k if k >= n else k
+    return i % n
+
+
+@inline
+def _fold_texel(x, n, mode):
+    """:func:`raycaster.textures._fold` of one coordinate."""
+    if mode == 1:
+        return min(max(x, -1.0), n + 1.0)
+    period = float(2 * n if mode == 2 else n)
+    return x - math.floor(x / period) * period
+
+
+@jit
+def sample_texture(data, uv, sel, wrap_s, wrap_t, nearest, flip_v, out):
+    """:func:`raycaster.textures.sample` for the hits ``sel``: ``out[sel[k]] = texel at uv[sel[k]]``.
+
+    ``data`` (H, W, 3) float32 linear texels; ``wrap_s``, ``wrap_t`` 0 repeat,
+    1 clamp, 2 mirror. The numpy code's arithmetic step for step (a non-finite
+    UV as 0, the fold by whole periods, then nearest or bilinear), so the
+    texels are the same bits; it saves the numpy code's temporaries, which were
+    half of a textured render.
+    """
+    h, w = data.shape[0], data.shape[1]
+    for k in range(sel.shape[0]):
+        i = sel[k]
+        u, v = uv[i, 0], uv[i, 1]
+        if not math.isfinite(u):
+            u = 0.0
+        if not math.isfinite(v):
+            v = 0.0
+        x = u * w
+        y = (1.0 - v) * h if flip_v else v * h
+        x = _fold_texel(x, w, wrap_s)
+        y = _fold_texel(y, h, wrap_t)
+        if nearest:
+            jj = _wrap_texel(np.int64(math.floor(x)), w, wrap_s)
+            ii = _wrap_texel(np.int64(math.floor(y)), h, wrap_t)
+            for c in range(3):
+                out[i, c] = np.float64(data[ii, jj, c])
+            continue
+        x -= 0.5
+        y -= 0.5
+        x0, y0 = math.floor(x), math.floor(y)
+        fx, fy = x - x0, y - y0
+        xi, yi = np.int64(x0), np.int64(y0)
+        j0, j1 = _wrap_texel(xi, w, wrap_s), _wrap_texel(xi + 1, w, wrap_s)
+        i0, i1 = _wrap_texel(yi, h, wrap_t), _wrap_texel(yi + 1, h, wrap_t)
+        for c in range(3):
+            top = np.float64(data[i0, j0, c]) * (1.0 - fx) + np.float64(data[i0, j1, c]) * fx
+            bottom = np.float64(data[i1, j0, c]) * (1.0 - fx) + np.float64(data[i1, j1, c]) * fx
+            out[i, c] = top * (1.0 - fy) + bottom * fy
 
 
 # -- Mesh loading --------------------------------------------------------------------------

@@ -330,7 +330,21 @@ def has_maps(material) -> bool:
     )
 
 
-def hit_coefficients(prep, material: np.ndarray, uv: np.ndarray, filter_choice: str = "auto"):
+_WRAP_CODES = {"repeat": 0, "clamp": 1, "mirror": 2}
+
+
+def sample_into(tex: TextureMap, uv: np.ndarray, sel: np.ndarray, out: np.ndarray, filter: str | None, kern) -> None:
+    """``out[sel] = sample(tex, uv[sel], filter)``, by the compiled loop ``kern.sample_texture`` when given."""
+    if kern is None:
+        out[sel] = sample(tex, uv[sel], filter)
+        return
+    kern.sample_texture(
+        tex.image.data, uv, sel, _WRAP_CODES[tex.wrap_s], _WRAP_CODES[tex.wrap_t],
+        (filter or tex.filter) == "nearest", tex.flip_v, out,
+    )  # fmt: skip
+
+
+def hit_coefficients(prep, material: np.ndarray, uv: np.ndarray, filter_choice: str = "auto", kern=None):
     """``rho_a, rho_d, rho_s`` at each hit: each material's coefficients times its textures' texels there.
 
     Parameters
@@ -343,6 +357,9 @@ def hit_coefficients(prep, material: np.ndarray, uv: np.ndarray, filter_choice: 
         Each hit's UV (the loader gives each triangle the UV set its material's
         textures name).
     filter_choice : {"auto", "bilinear", "nearest"}
+    kern : the compiled kernels, optional
+        Look the texels up with ``kern.sample_texture`` (the same numbers as
+        :func:`sample`, without its temporaries).
 
     Returns
     -------
@@ -352,10 +369,11 @@ def hit_coefficients(prep, material: np.ndarray, uv: np.ndarray, filter_choice: 
         (1 where the material has no such map), for the probe.
     """
     material = np.asarray(material, np.int64)
-    uv = np.asarray(uv, np.float64).reshape(-1, 2)
+    uv = np.ascontiguousarray(uv, np.float64).reshape(-1, 2)
     out = {}
     texels = {}
     override = None if filter_choice == "auto" else filter_choice
+    looked_up: dict = {}  # (map, material) -> its texels: rho_a and rho_d often share one map
     for key, table, attr in (
         ("ambient", prep.rho_a, "ambient_map"),
         ("diffuse", prep.rho_d, "diffuse_map"),
@@ -370,7 +388,12 @@ def hit_coefficients(prep, material: np.ndarray, uv: np.ndarray, filter_choice: 
             sel = np.flatnonzero(material == q)
             if sel.size == 0:
                 continue
-            texel[sel] = sample(tex, uv[sel], override)
+            done = looked_up.get((id(tex), q))
+            if done is not None:
+                texel[sel] = done[sel]
+                continue
+            sample_into(tex, uv, sel, texel, override, kern)
+            looked_up[(id(tex), q)] = texel
         out[key] = rho * texel
         texels[key] = texel
     return out["ambient"], out["diffuse"], out["specular"], texels

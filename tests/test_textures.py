@@ -531,3 +531,26 @@ def test_a_reused_frame_keeps_no_uv_of_an_earlier_textured_render():
     again = raycaster.render(plain, 48, 36, 1, out=frame)
     assert again is frame and not frame.uv.any()
     np.testing.assert_array_equal(frame.color, raycaster.render(plain, 48, 36, 1).color)
+
+
+@needs_numba
+@pytest.mark.parametrize("flip_v", [True, False])
+@pytest.mark.parametrize("filter", ["bilinear", "nearest"])
+@pytest.mark.parametrize("wrap", ["repeat", "clamp", "mirror"])
+def test_the_compiled_texel_lookup_is_the_numpy_one_to_the_bit(wrap, filter, flip_v, rng):
+    from raycaster import textures
+
+    data = rng.random((5, 7, 3)).astype(np.float32)
+    other = "repeat" if wrap != "repeat" else "mirror"
+    tex = textures.TextureMap(textures.TextureImage("t", data), wrap_s=wrap, wrap_t=other, filter=filter, flip_v=flip_v)
+    uv = np.concatenate([rng.uniform(-3, 4, (500, 2)), [[np.nan, 0.5], [0.5, np.inf], [1e12, -1e12], [0, 1], [1, 0]]])
+    sel = np.arange(uv.shape[0])
+    numpy_out = textures.sample(tex, uv)
+    compiled = np.full_like(numpy_out, -1.0)
+    textures.sample_into(tex, uv, sel, compiled, None, kernels.get())
+    np.testing.assert_array_equal(compiled, numpy_out)
+    # And both against the case-by-case reference of this file (bilinear; nearest's cells).
+    if filter == "bilinear":
+        for k in range(0, 500, 25):
+            expected = bilinear(data.astype(np.float64), *uv[k], tex.wrap_s, tex.wrap_t, v_up=flip_v)
+            np.testing.assert_allclose(numpy_out[k], expected, atol=1e-9)
