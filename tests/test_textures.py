@@ -554,3 +554,40 @@ def test_the_compiled_texel_lookup_is_the_numpy_one_to_the_bit(wrap, filter, fli
         for k in range(0, 500, 25):
             expected = bilinear(data.astype(np.float64), *uv[k], tex.wrap_s, tex.wrap_t, v_up=flip_v)
             np.testing.assert_allclose(numpy_out[k], expected, atol=1e-9)
+
+
+def test_a_glb_image_in_a_buffer_view_is_decoded(tmp_path):
+    codes = asymmetric_codes(4, 4)
+    png = write_png(tmp_path / "source.png", codes).read_bytes()
+    b = GltfBuilder()
+    positions, faces, normals = quad(2.0)
+    prim = b.primitive(positions, faces, normals=normals, material=0)
+    prim["attributes"]["TEXCOORD_0"] = b.accessor(CORNERS.astype(np.float32))
+    b.node(mesh=b.mesh(prim))
+    b.material((1, 1, 1, 1), metallic=0.0)
+    b.doc["materials"][0]["pbrMetallicRoughness"]["baseColorTexture"] = {"index": 0}
+    while len(b.bin) % 4:
+        b.bin.append(0)
+    b.doc.setdefault("bufferViews", []).append({"buffer": 0, "byteOffset": len(b.bin), "byteLength": len(png)})
+    b.bin.extend(png)
+    b.doc["images"] = [{"bufferView": len(b.doc["bufferViews"]) - 1, "mimeType": "image/png"}]
+    b.doc["textures"] = [{"source": 0, "sampler": 0}]
+    b.doc["samplers"] = [{"magFilter": 9728}]
+    (tmp_path / "source.png").unlink()  # only the GLB holds the image now
+    mesh = b.write(tmp_path / "t.glb")
+    frame = raycaster.render(raycaster.load_scene(_mesh_scene(tmp_path, mesh, 16, 16)))
+    rows, cols = np.mgrid[0:16, 0:16]
+    np.testing.assert_allclose(frame.diffuse, srgb_to_linear(codes)[3 - rows // 4, cols // 4], atol=1e-4)
+
+
+def test_a_data_uri_image_is_decoded(tmp_path):
+    codes = asymmetric_codes(4, 4)
+    png = write_png(tmp_path / "tex.png", codes).read_bytes()
+    mesh = _gltf_quad(tmp_path, uv0=CORNERS, sampler={"magFilter": 9728})
+    doc = json.loads(mesh.read_text())
+    doc["images"] = [{"uri": "data:image/png;base64," + base64.b64encode(png).decode()}]
+    mesh.write_text(json.dumps(doc))
+    (tmp_path / "tex.png").unlink()
+    frame = raycaster.render(raycaster.load_scene(_mesh_scene(tmp_path, mesh, 16, 16)))
+    rows, cols = np.mgrid[0:16, 0:16]
+    np.testing.assert_allclose(frame.diffuse, srgb_to_linear(codes)[3 - rows // 4, cols // 4], atol=1e-4)
