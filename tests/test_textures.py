@@ -591,3 +591,19 @@ def test_a_data_uri_image_is_decoded(tmp_path):
     frame = raycaster.render(raycaster.load_scene(_mesh_scene(tmp_path, mesh, 16, 16)))
     rows, cols = np.mgrid[0:16, 0:16]
     np.testing.assert_allclose(frame.diffuse, srgb_to_linear(codes)[3 - rows // 4, cols // 4], atol=1e-4)
+
+
+def test_texture_filter_as_an_edit_rebuilds_no_bvh():
+    from raycaster.edits import SceneDocument
+    from raycaster.geometry import scene_cache
+
+    doc = SceneDocument.from_file(SCENES / "textured.toml")
+    first = doc.scene({})
+    a = raycaster.render(first, 64, 48, 1)
+    builds = scene_cache(first).counts["bvh"]
+    second = doc.scene({"image.texture_filter": "nearest"})
+    assert second.image.texture_filter == "nearest"
+    b = raycaster.render(second, 64, 48, 1)
+    assert scene_cache(second).counts["bvh"] == builds  # the cache handed on: no BVH built again
+    assert not np.array_equal(a.diffuse, b.diffuse)  # the floor's checker edges turn hard
+    np.testing.assert_array_equal(a.alpha, b.alpha)
