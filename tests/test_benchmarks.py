@@ -172,3 +172,13 @@ def test_big_mesh_quick_times_both_processes_and_the_split(tmp_path):
     for step in ("trimesh load (`process=False`)", "checks (`validate_triangles`)", "smooth normals",
                  "prepare (our arrays, the BVH)", "render, into memory", "EXR write (`write_image`)"):  # fmt: skip
         assert value(rows[step][0]) >= 0, step
+
+
+def test_textures_quick_prints_finite_tables(tmp_path):
+    out = run_script("textures.py", "--quick", cwd=tmp_path)
+    rows = table_rows(out)
+    assert [r[0] for r in rows[1:]] == [
+        "textured (staged path, texel lookups)", "maps removed (fused loops)", "maps removed, staged path (`fuse=False`)"
+    ]  # fmt: skip
+    assert all(math.isfinite(value(c)) and value(c) > 0 for r in rows[1:] for c in r[1:])
+    assert not NON_FINITE.search(out)
