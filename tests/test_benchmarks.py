@@ -178,7 +178,9 @@ def test_textures_quick_prints_finite_tables(tmp_path):
     out = run_script("textures.py", "--quick", cwd=tmp_path)
     rows = table_rows(out)
     assert [r[0] for r in rows[1:]] == [
-        "textured (staged path, texel lookups)", "maps removed (fused loops)", "maps removed, staged path (`fuse=False`)"
-    ]  # fmt: skip
+        "textured (staged path, texel lookups)",
+        "maps removed (fused loops)",
+        "maps removed, staged path (`fuse=False`)",
+    ]
     assert all(math.isfinite(value(c)) and value(c) > 0 for r in rows[1:] for c in r[1:])
     assert not NON_FINITE.search(out)
