@@ -429,7 +429,7 @@ def texture_map(gltf: GltfFile, info, where: str):
     nearest = sampler.get("magFilter") == _NEAREST
     return TextureMap(
         decoded, wrap_s=wraps[0], wrap_t=wraps[1], filter="nearest" if nearest else "bilinear",
-        flip_v=False, texcoord=texcoord,
+        flip_v=False, texcoord=texcoord, factor="baseColorFactor",
     )  # fmt: skip
 
 

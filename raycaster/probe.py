@@ -215,14 +215,10 @@ def format_probe(probe: PixelProbe) -> str:
     ]
     if res.uv is not None:
         lines.append(f"uv        {_v(res.uv)}")
-    names = {"ambient": ("rho_a", "Ka", m.ambient), "diffuse": ("rho_d", "Kd", m.diffuse),
-             "specular": ("rho_s", "Ks", m.specular)}  # fmt: skip
+    names = {"ambient": ("rho_a", m.ambient), "diffuse": ("rho_d", m.diffuse), "specular": ("rho_s", m.specular)}
     for key, texel in res.texels.items():
-        rho, coefficient, value = names[key]
-        lines.append(
-            f"texture   {rho} = {coefficient} x texel = {_v(value)} x {_v(texel)}"
-            f"  ({getattr(m, f'{key}_map').image.path})"
-        )
+        (rho, value), tex = names[key], getattr(m, f"{key}_map")
+        lines.append(f"texture   {rho} = {tex.factor} x texel = {_v(value)} x {_v(texel)}  ({tex.image.path})")
     lines.append(f"n = {_v(res.normal)}  v = {_v(res.v)}")
     for light, term in zip(probe.lights, res.lights, strict=True):
         lines += [

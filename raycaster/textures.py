@@ -69,7 +69,7 @@ class TextureImage:
     """
 
     path: str
-    data: np.ndarray
+    data: np.ndarray = field(repr=False)
 
     @property
     def width(self) -> int:
@@ -94,6 +94,9 @@ class TextureMap:
         True for OBJ (row 0 is ``v = 1``), False for glTF (row 0 is ``v = 0``).
     texcoord : int
         The mesh's UV set (glTF ``TEXCOORD_n``); OBJ has one, 0.
+    factor : str
+        What the texel multiplies, as the file names it (``Kd``,
+        ``baseColorFactor``), for the probe.
     """
 
     image: TextureImage
@@ -102,6 +105,7 @@ class TextureMap:
     filter: str = "bilinear"
     flip_v: bool = True
     texcoord: int = 0
+    factor: str = "factor"
 
     def __post_init__(self) -> None:
         for name in ("wrap_s", "wrap_t"):

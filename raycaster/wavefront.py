@@ -132,7 +132,8 @@ class MtlEntry:
         if image is None:
             return None
         wrap = "clamp" if statement.clamp else "repeat"
-        return TextureMap(image, wrap_s=wrap, wrap_t=wrap, filter="bilinear", flip_v=True)
+        factor = {"map_ka": "Ka", "map_kd": "Kd", "map_ks": "Ks"}[key]
+        return TextureMap(image, wrap_s=wrap, wrap_t=wrap, filter="bilinear", flip_v=True, factor=factor)
 
 
 #: The texture statements that scale a coefficient (``rho_a``, ``rho_d``, ``rho_s``).
