@@ -122,6 +122,7 @@ def _one_buffer(cls, height: int, width: int) -> Frame:
         n = channels * height * width
         passes[name] = buffer[at : at + n].reshape((height, width) if channels == 1 else (height, width, channels))
         at += n
+    passes["uv"][:] = 0.0  # as Frame.allocate gives it: only a textured render writes the uv pass
     return cls(**passes)
 
 
