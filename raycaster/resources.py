@@ -10,7 +10,7 @@ The estimate counts what grows with the request, not the fixed cost of the
 libraries or the scene's geometry (tessellation is capped per primitive; a mesh
 file's size is the user's to see):
 
-* the frame: :data:`FRAME_BYTES_PER_PIXEL` for the 17 float32 channels of
+* the frame: :data:`FRAME_BYTES_PER_PIXEL` for the 19 float32 channels of
   :class:`raycaster.film.Frame`, and as much again for the contiguous copy the
   EXR writer hands to OpenImageIO. A render that allocates no whole frame (a
   streamed EXR or PNG, or a render into a frame the caller already holds)
@@ -32,9 +32,9 @@ from .errors import SceneError
 from .film import FRAME_CHANNELS, chunk_rows
 
 #: float32 bytes per pixel of a :class:`raycaster.film.Frame` (colour 3, alpha,
-#: depth, normal 3, ambient 3, diffuse 3, specular 3: 17 channels).
+#: depth, normal 3, ambient 3, diffuse 3, specular 3, uv 2: 19 channels).
 FRAME_BYTES_PER_PIXEL = FRAME_CHANNELS * 4
-#: The EXR writer's copy of the frame as one (H, W, 17) array; when streaming,
+#: The EXR writer's copy of the frame as one (H, W, 19) array; when streaming,
 #: the same per pixel of its chunk of rows (:func:`raycaster.film.chunk_rows`).
 OUTPUT_BYTES_PER_PIXEL = FRAME_CHANNELS * 4
 #: Working set per ray in flight: the ray, Embree's hit record and the float64
