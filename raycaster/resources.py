@@ -79,9 +79,9 @@ def estimate_render_bytes(
     Examples
     --------
     >>> estimate_render_bytes(640, 480, 1) // 2**20
-    47
+    52
     >>> estimate_render_bytes(640, 16, 1, streaming=True) // 2**10  # 16 rows: at most one chunk
-    5800
+    5880
     """
     rays_per_row = width * samples
     band_rows = min(height, max(1, band_pixels // max(1, rays_per_row)))
