@@ -11,7 +11,8 @@ this module never repeats.
   management (``ImageBufAlgo.colorconvert``) takes the pixels to linear Rec.709:
   an integer image (8- or 16-bit PNG, JPEG, ...) from the colour space OIIO
   names for it, sRGB where it names none; a float image (EXR, HDR) is already
-  linear. A grey image is used for all three channels; alpha is dropped.
+  linear. Texels are clamped to [0, 1], the range of the coefficients they
+  scale. A grey image is used for all three channels; alpha is dropped.
 - **Sharing**: a loader keeps one :class:`TextureImage` per file
   (:class:`TextureCache`), however many materials name it.
 - **Bad files**: a missing file, one that is not an image, a truncated one or a
@@ -248,11 +249,9 @@ def decode_image(path: Path, where: str, *, srgb_default: bool = True) -> Textur
         if out.has_error:  # a colour space OIIO cannot convert from: sRGB, as 8-bit images are
             out = oiio.ImageBufAlgo.colorconvert(buf, _SRGB, _LINEAR)
         rgb = np.asarray(out.get_pixels(oiio.FLOAT), np.float32).reshape(h, w, 3)
-        # An integer image holds [0, 1]; OCIO's sRGB curve takes code 255 to
-        # 1.000024, which would make a white texel reflect more than it receives.
-        rgb = np.clip(rgb, 0.0, 1.0)
-    if not np.all(np.isfinite(rgb)):
-        rgb = np.nan_to_num(rgb, nan=0.0, posinf=0.0, neginf=0.0)
+    # A texel scales a coefficient the lecture keeps in [0, 1]: so is the texel.
+    # (OCIO's sRGB curve takes the code 255 to 1.000024; an EXR may hold any value.)
+    rgb = np.clip(np.nan_to_num(rgb, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
     rgb = np.ascontiguousarray(rgb, np.float32)
     rgb.flags.writeable = False
     return TextureImage(shown, rgb)

@@ -607,3 +607,18 @@ def test_texture_filter_as_an_edit_rebuilds_no_bvh():
     assert scene_cache(second).counts["bvh"] == builds  # the cache handed on: no BVH built again
     assert not np.array_equal(a.diffuse, b.diffuse)  # the floor's checker edges turn hard
     np.testing.assert_array_equal(a.alpha, b.alpha)
+
+
+def test_an_exr_texture_is_taken_as_linear_and_clamped_to_the_coefficients_range(tmp_path):
+    import OpenImageIO as oiio
+
+    values = np.array([[[0.5, 0.25, 0.125], [2.0, -1.0, 0.75]]], np.float32)  # 2 x 1, linear
+    out = oiio.ImageOutput.create(str(tmp_path / "tex.exr"))
+    out.open(str(tmp_path / "tex.exr"), oiio.ImageSpec(2, 1, 3, oiio.HALF))
+    out.write_image(values)
+    out.close()
+    path = quad_scene(tmp_path, mtl="newmtl tex\nKa 0 0 0\nKd 1 1 1\nmap_Kd tex.exr\n", width=4, height=2,
+                      extra_image='texture_filter = "nearest"')  # fmt: skip
+    frame = raycaster.render(raycaster.load_scene(path))
+    np.testing.assert_allclose(frame.diffuse[:, :2], np.broadcast_to([0.5, 0.25, 0.125], (2, 2, 3)), atol=1e-6)
+    np.testing.assert_allclose(frame.diffuse[:, 2:], np.broadcast_to([1.0, 0.0, 0.75], (2, 2, 3)), atol=1e-6)
