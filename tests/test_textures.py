@@ -521,6 +521,10 @@ def test_the_uv_pass_is_written_to_the_exr(tmp_path):
     np.testing.assert_allclose(data[..., names.index("uv.U")], u, atol=1e-6)
     np.testing.assert_allclose(data[..., names.index("uv.V")], v, atol=1e-6)
     assert _cli("render", str(path), "-o", "uv.png", "--pass", "uv", cwd=tmp_path).returncode == 0
+    png = oiio.ImageBuf(str(tmp_path / "uv.png")).get_pixels(oiio.FLOAT)  # data, no transfer curve: u red, v green
+    np.testing.assert_allclose(png[..., 0], u, atol=0.5 / 255 + 1e-6)
+    np.testing.assert_allclose(png[..., 1], v, atol=0.5 / 255 + 1e-6)
+    np.testing.assert_array_equal(png[..., 2], 0.0)
 
 
 def test_a_reused_frame_keeps_no_uv_of_an_earlier_textured_render():
