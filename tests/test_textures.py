@@ -626,3 +626,23 @@ def test_an_exr_texture_is_taken_as_linear_and_clamped_to_the_coefficients_range
     frame = raycaster.render(raycaster.load_scene(path))
     np.testing.assert_allclose(frame.diffuse[:, :2], np.broadcast_to([0.5, 0.25, 0.125], (2, 2, 3)), atol=1e-6)
     np.testing.assert_allclose(frame.diffuse[:, 2:], np.broadcast_to([1.0, 0.0, 0.75], (2, 2, 3)), atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda d: d["textures"][0].update(source=7), r"textures\[0\]\.source: images 7 does not exist"),
+        (lambda d: d["samplers"][0].update(wrapS=1234), r"samplers\[0\]\.wrapS: expected 10497, 33071 or 33648"),
+        (lambda d: d["materials"][0]["pbrMetallicRoughness"]["baseColorTexture"].update(texCoord=-1),
+         r"baseColorTexture\.texCoord: expected a whole number >= 0"),
+        (lambda d: d["images"][0].update(uri="https://example.com/t.png"), r"images\[0\]\.uri: expected a local file"),
+    ],
+)  # fmt: skip
+def test_malformed_gltf_texture_json_is_an_error_naming_the_key(tmp_path, edit, message):
+    write_png(tmp_path / "tex.png", asymmetric_codes())
+    mesh = _gltf_quad(tmp_path, uv0=CORNERS, sampler={"wrapS": 10497})
+    doc = json.loads(mesh.read_text())
+    edit(doc)
+    mesh.write_text(json.dumps(doc))
+    with pytest.raises(SceneError, match=message):
+        raycaster.load_scene(_mesh_scene(tmp_path, mesh, 8, 8))
