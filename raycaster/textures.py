@@ -187,6 +187,54 @@ def _warn(where: str, what: str, fallback: str) -> None:
     warnings.warn(f"{where}: {what}; the material uses its {fallback} alone", RaycasterWarning, stacklevel=3)
 
 
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _png_problem(path: Path) -> str | None:
+    """What is wrong with a PNG's chunk structure (truncated, a failed CRC, a 0 x 0 header), or None.
+
+    Checked before OpenImageIO sees the file: its PNG reader lets libpng print
+    ``libpng error: ...`` on stderr for a truncated file, a second line beside
+    the one warning. Not a PNG (by its signature): None, OIIO decides. The file
+    is read a chunk at a time (and a long chunk a MiB at a time), never whole.
+    """
+    import struct
+    import zlib
+
+    try:
+        f = open(path, "rb")  # closed by the with below, whatever happens
+    except OSError:
+        return None  # OIIO will say it cannot read it
+    with f:
+        if f.read(len(_PNG_SIGNATURE)) != _PNG_SIGNATURE:
+            return None
+        while True:
+            head = f.read(8)
+            if len(head) < 8:
+                return "is truncated (it ends before its IEND chunk)"
+            length, kind = struct.unpack(">I4s", head)
+            name = kind.decode("latin-1")
+            crc, left, first = zlib.crc32(kind), length, b""
+            while left:
+                piece = f.read(min(left, 2**20))
+                if not piece:
+                    break
+                first = first or piece[:8]
+                crc = zlib.crc32(piece, crc)
+                left -= len(piece)
+            stored = f.read(4)
+            if left or len(stored) < 4:
+                return f"is truncated (its {name!r} chunk runs past the end of the file)"
+            if struct.unpack(">I", stored)[0] != crc:
+                return f"is damaged (its {name!r} chunk fails its CRC)"
+            if kind == b"IHDR" and len(first) >= 8:
+                w, h = struct.unpack(">II", first)
+                if w == 0 or h == 0:
+                    return f"is {w} x {h} pixels, an empty image"
+            if kind == b"IEND":
+                return None
+
+
 def decode_image(path: Path, where: str, *, srgb_default: bool = True) -> TextureImage | None:
     """Read and decode one texture file; None (after a warning) if it cannot be used.
 
@@ -215,6 +263,10 @@ def decode_image(path: Path, where: str, *, srgb_default: bool = True) -> Textur
     if not regular:
         why = "does not exist" if not os.path.lexists(str(path)) else "is not a regular file"
         _warn(where, f"texture {shown} {why}", "colour")
+        return None
+    problem = _png_problem(path)
+    if problem is not None:
+        _warn(where, f"texture {shown} {problem}", "colour")
         return None
     inp = oiio.ImageInput.open(str(path))
     if inp is None:

@@ -325,15 +325,17 @@ def _cli(*args: str, cwd: Path, env: dict | None = None) -> subprocess.Completed
     )  # fmt: skip
 
 
-def test_the_command_renders_with_a_bad_texture_and_says_so(tmp_path):
+@pytest.mark.parametrize("kind", ["missing", "truncated", "text", "zero"])
+def test_the_command_renders_with_a_bad_texture_and_says_so(tmp_path, kind):
     from raycaster import cli
 
-    bad = _bad_files(tmp_path)["truncated"]
+    bad = _bad_files(tmp_path)[kind]
     path = quad_scene(tmp_path, mtl=f"newmtl tex\nKd 0.3 0.6 0.9\nmap_Kd {bad.name}\n")
     result = _cli("render", str(path), "-o", "out.png", "--width", "16", "--height", "8", cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     assert (tmp_path / "out.png").is_file()
     assert "Traceback" not in result.stderr
+    assert "libpng" not in result.stderr  # no second line from a decoder, for a truncated PNG
     lines = [line for line in result.stderr.splitlines() if bad.name in line]
     assert lines, result.stderr
     if hasattr(cli, "_warnings_printed"):  # the CLI's one-line format for library warnings
