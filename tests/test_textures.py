@@ -299,10 +299,18 @@ def _bad_files(tmp_path: Path) -> dict[str, Path]:
     chunk = struct.pack(">I", 13) + b"IHDR" + ihdr + struct.pack(">I", zlib.crc32(b"IHDR" + ihdr))
     zero = tmp_path / "zero.png"
     zero.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk + struct.pack(">I", 0) + b"IEND" + struct.pack(">I", 0xAE426082))
-    return {"missing": tmp_path / "missing.png", "truncated": truncated, "text": text, "empty": empty, "zero": zero}
+    damaged = tmp_path / "damaged.png"
+    data = bytearray(good.read_bytes())
+    at = data.index(b"IDAT") + 6
+    data[at] ^= 0xFF  # a byte of the image data changed: its chunk's CRC no longer holds
+    damaged.write_bytes(bytes(data))
+    return {
+        "missing": tmp_path / "missing.png", "truncated": truncated, "text": text, "empty": empty, "zero": zero,
+        "damaged": damaged,
+    }  # fmt: skip
 
 
-@pytest.mark.parametrize("kind", ["missing", "truncated", "text", "empty", "zero"])
+@pytest.mark.parametrize("kind", ["missing", "truncated", "text", "empty", "zero", "damaged"])
 def test_a_bad_texture_warns_once_and_the_material_keeps_its_kd(tmp_path, kind):
     bad = _bad_files(tmp_path)[kind]
     path = quad_scene(tmp_path, mtl=f"newmtl tex\nKa 0 0 0\nKd 0.3 0.6 0.9\nmap_Kd {bad.name}\n")
@@ -325,7 +333,7 @@ def _cli(*args: str, cwd: Path, env: dict | None = None) -> subprocess.Completed
     )  # fmt: skip
 
 
-@pytest.mark.parametrize("kind", ["missing", "truncated", "text", "zero"])
+@pytest.mark.parametrize("kind", ["missing", "truncated", "text", "zero", "damaged"])
 def test_the_command_renders_with_a_bad_texture_and_says_so(tmp_path, kind):
     from raycaster import cli
 
