@@ -184,3 +184,13 @@ def test_textures_quick_prints_finite_tables(tmp_path):
     ]
     assert all(math.isfinite(value(c)) and value(c) > 0 for r in rows[1:] for c in r[1:])
     assert not NON_FINITE.search(out)
+
+
+def test_diagnostics_cost_quick_prints_both_timings(tmp_path):
+    out = run_script("diagnostics_cost.py", "--quick", cwd=tmp_path)
+    assert not NON_FINITE.search(out)
+    rows = [line.split() for line in out.splitlines()[1:] if line.strip()]
+    assert [row[0] for row in rows] == ["lecture.toml", "mesh.toml"]
+    for row in rows:
+        with_, without = value(row[-4]), value(row[-3])
+        assert with_ > 0 and without > 0
