@@ -120,14 +120,23 @@ def mesh_row() -> str:
         "neutral grey ([scene-format.md](scene-format.md#rendering-a-mesh-file-directly)). "
         "The meshes are third-party files kept beside the repository in `../shared/data`.\n"
     )
+    # The project's own textured mesh: Spot's texture is not in the data folder.
+    globe = entry(
+        "Globe (OBJ with `map_Kd`), the project's textured test mesh",
+        SCENES / "meshes" / "globe.obj",
+        "mesh-globe.png",
+        [],
+        "Made by `scenes/make_meshes.py`; its MTL's `map_Kd`, as any mesh file's "
+        "([formats.md](formats.md#texture-maps)).",
+    )
     if not SHARED.is_dir():
-        return text + f"\n({SHARED} was absent when this page was made.)\n"
+        return text + f"\n({SHARED} was absent when this page was made.)\n\n" + globe
     rows = []
     for title, name, png, extra, note in MESHES:
         path = SHARED / name
         if path.is_file():
             rows.append(entry(title, path, png, extra, note))
-    return text + "\n" + "\n".join(rows)
+    return text + "\n" + "\n".join([*rows, globe])
 
 
 def main() -> None:
