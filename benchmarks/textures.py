@@ -89,13 +89,19 @@ def untextured_one(tree: Path, size: int, repeats: int) -> None:
     out = {
         f"{spp} spp": cpu_median(lambda spp=spp: raycaster.render(scene, size, size, spp, 1), repeats) for spp in (1, 4)
     }
+    walls = []
+    for _ in range(3 * repeats):  # the natural call on both cores, by the clock
+        start = time.perf_counter()
+        raycaster.render(scene, size, size, 1, 2)
+        walls.append(time.perf_counter() - start)
+    out["wall"] = float(np.median(walls))
     out["raycaster"] = str(Path(raycaster.__file__).resolve().parent.parent)
     print(json.dumps(out))
 
 
 def against(other: Path, size: int, repeats: int, rounds: int) -> None:
     trees = {"other": other.resolve(), "this": ROOT}
-    runs: dict[str, dict[str, list[float]]] = {k: {"1 spp": [], "4 spp": []} for k in trees}
+    runs: dict[str, dict[str, list[float]]] = {k: {"1 spp": [], "4 spp": [], "wall": []} for k in trees}
     for _ in range(rounds):
         for key, tree in trees.items():
             done = subprocess.run(
@@ -104,20 +110,20 @@ def against(other: Path, size: int, repeats: int, rounds: int) -> None:
             )  # fmt: skip
             result = json.loads(done.stdout.strip().splitlines()[-1])
             assert Path(result["raycaster"]) == tree, (result["raycaster"], tree)  # each tree's own code
-            for spp in ("1 spp", "4 spp"):
-                runs[key][spp].append(result[spp])
-    print(f"## Untextured: {size}x{size} icosphere (81,920 triangles), 1 thread, CPU seconds")
-    print(f"(median of {repeats} renders a process; {rounds} processes a tree, alternating)\n")
-    print("| tree | 1 spp, each round | 1 spp median | 4 spp, each round | 4 spp median |")
-    print("| --- | --- | ---: | --- | ---: |")
+            for column in ("1 spp", "4 spp", "wall"):
+                runs[key][column].append(result[column])
+    print(f"## Untextured: {size}x{size} icosphere (81,920 triangles)")
+    print(f"1 thread, CPU seconds (median of {repeats} renders a process), and 1 spp on 2 threads by the clock")
+    print(f"(median of {3 * repeats}); {rounds} processes a tree, alternating\n")
+    print("| tree | column | each round | median |")
+    print("| --- | --- | --- | ---: |")
+    columns = {"1 spp": "1 spp, 1 thread, CPU", "4 spp": "4 spp, 1 thread, CPU", "wall": "1 spp, 2 threads, wall"}
     for key, tree in trees.items():
-        one, four = runs[key]["1 spp"], runs[key]["4 spp"]
-        print(
-            f"| {tree} | {', '.join(f'{t:.3f}' for t in one)} | {np.median(one):.3f} "
-            f"| {', '.join(f'{t:.3f}' for t in four)} | {np.median(four):.3f} |"
-        )
-    ratio = [np.median(runs["this"][s]) / np.median(runs["other"][s]) for s in ("1 spp", "4 spp")]
-    print(f"\nthis / other: 1 spp {ratio[0]:.3f}, 4 spp {ratio[1]:.3f}\n")
+        for column, label in columns.items():
+            times = runs[key][column]
+            print(f"| {tree} | {label} | {', '.join(f'{t:.3f}' for t in times)} | {np.median(times):.3f} |")
+    ratio = {c: np.median(runs["this"][c]) / np.median(runs["other"][c]) for c in columns}
+    print("\nthis / other: " + ", ".join(f"{columns[c]} {r:.3f}" for c, r in ratio.items()) + "\n")
 
 
 def main() -> None:
