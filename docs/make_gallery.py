@@ -1,4 +1,4 @@
-"""Regenerate docs/gallery.md and docs/gallery/*.png: every scene in scenes/, and the lecture's panels.
+"""Regenerate docs/gallery.md and docs/gallery/*.png: every scene in scenes/, the lecture's panels, texture maps.
 
 Run from anywhere::
 
@@ -121,14 +121,23 @@ def mesh_row() -> str:
         "neutral grey ([scene-format.md](scene-format.md#rendering-a-mesh-file-directly)). "
         "The meshes are third-party files kept beside the repository in `../shared/data`.\n"
     )
+    # The project's own textured mesh: Spot's texture is not in the data folder.
+    globe = entry(
+        "Globe (OBJ with `map_Kd`), the project's textured test mesh",
+        SCENES / "meshes" / "globe.obj",
+        "mesh-globe.png",
+        [],
+        "Made by `scenes/make_meshes.py`; its MTL's `map_Kd`, as any mesh file's "
+        "([formats.md](formats.md#texture-maps)).",
+    )
     if not SHARED.is_dir():
-        return text + f"\n({SHARED} was absent when this page was made.)\n"
+        return text + f"\n({SHARED} was absent when this page was made.)\n\n" + globe
     rows = []
     for title, name, png, extra, note in MESHES:
         path = SHARED / name
         if path.is_file():
             rows.append(entry(title, path, png, extra, note))
-    return text + "\n" + "\n".join(rows)
+    return text + "\n" + "\n".join([*rows, globe])
 
 
 def sequence_entry(title: str, args: list[str], sheet: str, note: str) -> str:
@@ -196,8 +205,10 @@ def main() -> None:
     OUT.mkdir(exist_ok=True)
     for old in OUT.glob("*.png"):
         old.unlink()
-    render([str(SCENES / "lecture.toml"), "-o", str(OUT / "warmup.png"), "--width", "32", "--height", "12"])
-    (OUT / "warmup.png").unlink()
+    # Untextured scenes and textured ones take different compiled loops: warm up both.
+    for warm in ("lecture.toml", "textured.toml"):
+        render([str(SCENES / warm), "-o", str(OUT / "warmup.png"), "--width", "32", "--height", "12"])
+        (OUT / "warmup.png").unlink()
 
     lecture, passes = SCENES / "lecture.toml", SCENES / "lecture-passes.toml"
     sections = [
@@ -227,6 +238,20 @@ def main() -> None:
         sections.append(entry(label, passes, f"lecture-figure2-{name}.png", ["--pass", name]))
     sections.append(alpha_series())
 
+    textured = SCENES / "textured.toml"
+    sections.append("## Texture maps\n")
+    sections.append(
+        entry(
+            "Diffuse pass: `rho_d = Kd x texel`",
+            textured,
+            "textured-diffuse.png",
+            ["--pass", "diffuse"],
+            "`scenes/textured.toml`: OBJ `map_Kd` on a globe and a floor whose UVs run to 4 (the texture "
+            "repeats); see [formats.md](formats.md#texture-maps).",
+        )
+    )
+    sections.append(entry("UV pass: `u` as red, `v` as green, each wrapped into [0, 1)", textured, "textured-uv.png",
+                          ["--pass", "uv"]))  # fmt: skip
     sections.append("## Every scene in `scenes/`\n")
     for scene in sorted(p for p in SCENES.iterdir() if p.suffix in SCENE_SUFFIXES):
         sections.append(entry(scene.name, scene, f"{scene.stem}.png", size_args(scene), describe(scene)))

@@ -86,8 +86,16 @@ def _ascii_stl_renamed(path: Path, where: str) -> bytes | None:
 
 
 def _geometry_parts(path: Path, where: str):
-    """Yield ``(vertices, faces, normals_or_None, material_or_None)`` per geometry, in world space of the file."""
+    """Yield ``(vertices, faces, normals, material, uv)`` per geometry, in world space of the file.
+
+    ``normals`` and ``material`` are None where the file has none.
+
+    ``uv``: (V, 2) texture coordinates per vertex, where the file has them
+    (trimesh splits an OBJ's vertices at texture seams, one per ``v/vt`` pair).
+    """
     import trimesh
+
+    from .textures import TextureCache
 
     obj_materials, sources, file_type, resolvers = None, [str(path)], None, [None]
     if path.suffix.lower() == ".obj":
@@ -105,15 +113,16 @@ def _geometry_parts(path: Path, where: str):
         if renamed is not None:
             sources, file_type = [io.BytesIO(renamed)], "stl"
     cache: dict = {}  # one Material per MTL entry, however many groups use it
+    textures = TextureCache()  # one decoded image per file, however many entries name it
     for source, resolver in zip(sources, resolvers, strict=True):
         try:
             loaded = trimesh.load(source, file_type=file_type, force="scene", process=False, resolver=resolver)
         except Exception as exc:  # trimesh raises many types for a broken file
             raise SceneError(f"{where}: cannot read mesh file {path}: {exc}".rstrip(": ")) from None
-        yield from _loaded_parts(loaded, obj_materials, cache)
+        yield from _loaded_parts(loaded, obj_materials, cache, textures)
 
 
-def _loaded_parts(loaded, obj_materials, cache: dict):
+def _loaded_parts(loaded, obj_materials, cache: dict, textures=None):
     """:func:`_geometry_parts` for one scene trimesh loaded."""
     import trimesh
 
@@ -133,15 +142,23 @@ def _loaded_parts(loaded, obj_materials, cache: dict):
             vertices = transform_points(matrix, vertices)
             if normals is not None:
                 normals = transform_normals(matrix, normals)
+        uv = getattr(geom.visual, "uv", None)
+        if uv is not None:
+            uv = np.asarray(uv, dtype=np.float64)
+            if uv.shape != (vertices.shape[0], 2) or not np.isfinite(uv).all():
+                uv = None  # trimesh could not pair every vertex with one: the mesh has none
         material = None
         if obj_materials is not None:
             name = getattr(getattr(geom.visual, "material", None), "name", None)
             entry = obj_materials.get(name)
             if entry is not None:
-                if entry.name not in cache:  # made once per entry, not once per group
-                    cache[entry.name] = entry.material()
-                material = cache[entry.name]
-        yield vertices, faces, normals, material
+                # Made once per entry, not once per group; its textures are decoded
+                # only for faces with UVs, as nothing else can look a texel up.
+                key = (entry.name, uv is not None)
+                if key not in cache:
+                    cache[key] = entry.material(textures if uv is not None else None)
+                material = cache[key]
+        yield vertices, faces, normals, material, uv
 
 
 def load_mesh(path: Path, *, normals: str = "auto", where: str = "mesh") -> TriangleSet:
@@ -178,11 +195,13 @@ def _load_mesh(path: Path, normals: str, where: str) -> TriangleSet:
 
         return load_gltf_mesh(path, normals=normals, where=where)
     parts, grouped = [], []
-    for vertices, faces, file_normals, material in _geometry_parts(path, where):
+    for vertices, faces, file_normals, material, uv in _geometry_parts(path, where):
         keep, ids = _checked_triangles(vertices, faces, label)
         grouped.append(ids)
         if not keep.all():  # a clean file keeps every face: no 0.1-0.5 s copy of 5 M of them
             faces = faces[keep]
+        # Per corner, taken before the normals may merge vertices across a seam.
+        corner_uv = None if uv is None else uv[faces]
         if normals == "flat":
             n = np.zeros_like(vertices)
         elif normals == "auto" and file_normals is not None and file_normals.shape == vertices.shape:
@@ -191,7 +210,7 @@ def _load_mesh(path: Path, normals: str, where: str) -> TriangleSet:
             faces = orient_to_normals(vertices, faces, n)
         else:
             n = None  # computed below, over every such part at once
-        parts.append((vertices, faces, n, material))
+        parts.append((vertices, faces, n, material, corner_uv))
     computed = [i for i, part in enumerate(parts) if part[2] is None]
     smoothed = (
         smooth_normals_of_parts([parts[i][:2] for i in computed], positions=[grouped[i] for i in computed])
@@ -199,7 +218,7 @@ def _load_mesh(path: Path, normals: str, where: str) -> TriangleSet:
         else []
     )
     for i, (vertices, faces, n) in zip(computed, smoothed, strict=True):
-        parts[i] = (vertices, faces, n, parts[i][3])
+        parts[i] = (vertices, faces, n, parts[i][3], parts[i][4])
     if sum(part[1].shape[0] for part in parts) == 0:
         raise SceneError(f"{where}: mesh file {path} has no triangles")
     return assemble_triangles(parts, flat=normals == "flat")

@@ -10,7 +10,7 @@ The estimate counts what grows with the request, not the fixed cost of the
 libraries or the scene's geometry (tessellation is capped per primitive; a mesh
 file's size is the user's to see):
 
-* the frame: :data:`FRAME_BYTES_PER_PIXEL` for the 17 float32 channels of
+* the frame: :data:`FRAME_BYTES_PER_PIXEL` for the 19 float32 channels of
   :class:`raycaster.film.Frame`, and as much again for the contiguous copy the
   EXR writer hands to OpenImageIO. A render that allocates no whole frame (a
   streamed EXR or PNG, or a render into a frame the caller already holds)
@@ -32,9 +32,9 @@ from .errors import SceneError
 from .film import FRAME_CHANNELS, chunk_rows
 
 #: float32 bytes per pixel of a :class:`raycaster.film.Frame` (colour 3, alpha,
-#: depth, normal 3, ambient 3, diffuse 3, specular 3: 17 channels).
+#: depth, normal 3, ambient 3, diffuse 3, specular 3, uv 2: 19 channels).
 FRAME_BYTES_PER_PIXEL = FRAME_CHANNELS * 4
-#: The EXR writer's copy of the frame as one (H, W, 17) array; when streaming,
+#: The EXR writer's copy of the frame as one (H, W, 19) array; when streaming,
 #: the same per pixel of its chunk of rows (:func:`raycaster.film.chunk_rows`).
 OUTPUT_BYTES_PER_PIXEL = FRAME_CHANNELS * 4
 #: Working set per ray in flight: the ray, Embree's hit record and the float64
@@ -79,9 +79,9 @@ def estimate_render_bytes(
     Examples
     --------
     >>> estimate_render_bytes(640, 480, 1) // 2**20
-    47
+    52
     >>> estimate_render_bytes(640, 16, 1, streaming=True) // 2**10  # 16 rows: at most one chunk
-    5800
+    5880
     """
     rays_per_row = width * samples
     band_rows = min(height, max(1, band_pixels // max(1, rays_per_row)))
@@ -171,14 +171,37 @@ def check_geometry_memory(triangles: int, where: str) -> None:
     where : str
         The file and accessor or key, for the message.
     """
-    need = int(triangles) * BYTES_PER_TRIANGLE
+    _refuse_over_limit(int(triangles) * BYTES_PER_TRIANGLE, f"{triangles} triangles", "load", where)
+
+
+def _refuse_over_limit(need: int, what: str, step: str, where: str) -> None:
+    """Raise :class:`TooLargeError` (``"<what> need about N of memory to <step>, more than ..."``) over the limit."""
     limit, source = available_memory()
     if limit is not None and need > limit:
         raise TooLargeError(
-            f"{triangles} triangles need about {format_bytes(need)} of memory to load, "
+            f"{what} need about {format_bytes(need)} of memory to {step}, "
             f"more than the {format_bytes(limit)} of {source}",
             where,
         )
+
+
+def check_texture_memory(width: int, height: int, channels: int, where: str) -> None:
+    """Raise :class:`TooLargeError` if a texture of this size would not fit in memory, before it is decoded.
+
+    A PNG of a few kilobytes can claim 100,000 x 100,000 pixels. Counted against
+    the same limit as a render (:func:`available_memory`), at
+    :data:`raycaster.textures.BYTES_PER_TEXEL` a texel.
+
+    Parameters
+    ----------
+    width, height, channels : int
+        The image's size as its header states it.
+    where : str
+        The file and key naming the texture, for the message.
+    """
+    from .textures import BYTES_PER_TEXEL
+
+    _refuse_over_limit(int(width) * int(height) * BYTES_PER_TEXEL, f"{width} x {height} texels", "decode", where)
 
 
 def parse_size(text: str) -> int:

@@ -174,6 +174,18 @@ def test_big_mesh_quick_times_both_processes_and_the_split(tmp_path):
         assert value(rows[step][0]) >= 0, step
 
 
+def test_textures_quick_prints_finite_tables(tmp_path):
+    out = run_script("textures.py", "--quick", cwd=tmp_path)
+    rows = table_rows(out)
+    assert [r[0] for r in rows[1:]] == [
+        "textured (staged path, texel lookups)",
+        "maps removed (fused loops)",
+        "maps removed, staged path (`fuse=False`)",
+    ]
+    assert all(math.isfinite(value(c)) and value(c) > 0 for r in rows[1:] for c in r[1:])
+    assert not NON_FINITE.search(out)
+
+
 def test_diagnostics_cost_quick_prints_both_timings(tmp_path):
     out = run_script("diagnostics_cost.py", "--quick", cwd=tmp_path)
     assert not NON_FINITE.search(out)
