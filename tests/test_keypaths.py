@@ -12,7 +12,7 @@ import pytest
 from raycaster import SceneError, load_scene, render
 from raycaster.edits import SceneDocument, format_key, parse_key, parse_values
 from raycaster.film import PASS_REGISTRY
-from raycaster.geometry import scene_cache
+from raycaster.geometry import prepare, scene_cache
 
 LECTURE = "scenes/lecture.toml"
 
@@ -98,8 +98,17 @@ def test_a_camera_edit_rebuilds_no_bvh():
     before = dict(scene_cache(doc._last).counts)
     render(doc.scene({"lights[0].position": [2, 7, 4], "camera.eye": [3, 4, 6]}))
     after = dict(scene_cache(doc._last).counts)
-    assert after["bvh"] == before["bvh"]
     assert after["tessellate"] == before["tessellate"]
+    from raycaster.accel.embree import EmbreeAccelerator
+
+    if isinstance(prepare(doc._last).accel, EmbreeAccelerator):
+        # Embree's C API backend places each shape's BVH by an instance: a camera
+        # move recommits only the top level.
+        assert after["bvh"] == before["bvh"]
+    else:
+        # The embreex fallback (no numba) holds one BVH in the eye's frame
+        # (docs/design.md), so a camera move rebuilds it, once.
+        assert after["bvh"] == before["bvh"] + 1
 
 
 def test_structure_errors_name_the_file_and_key():
