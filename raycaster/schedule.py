@@ -390,5 +390,9 @@ def render_to_file(
         _run_in_order(len(bands), work, finished, threads, cancel, ahead=2 * threads)
         if fmt == "exr":
             out.set_late_attribute("raycaster:render_seconds", round(time.perf_counter() - start, 6))
-    warn(render_warnings(prepared, stats), stacklevel=2)  # once the file is in place
+    messages = render_warnings(prepared, stats)
+    if pass_name == "uv" and not prepared.textured:
+        # Filled on the textured path alone (docs/formats.md): say why the picture is black.
+        messages.append("--pass uv: no material of this scene has a texture map, so the uv pass is black")
+    warn(messages, stacklevel=2)  # once the file is in place
     return final

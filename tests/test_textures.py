@@ -656,3 +656,22 @@ def test_malformed_gltf_texture_json_is_an_error_naming_the_key(tmp_path, edit, 
     mesh.write_text(json.dumps(doc))
     with pytest.raises(SceneError, match=message):
         raycaster.load_scene(_mesh_scene(tmp_path, mesh, 8, 8))
+
+
+def test_a_uv_png_of_an_untextured_scene_says_why_it_is_black(tmp_path):
+    import warnings
+
+    from raycaster import RaycasterWarning, load_scene, render_to_file
+
+    out = tmp_path / "uv.png"
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        render_to_file(load_scene("scenes/lecture.toml"), out, 64, 24, pass_name="uv")
+    messages = [str(w.message) for w in caught if issubclass(w.category, RaycasterWarning)]
+    assert messages == ["--pass uv: no material of this scene has a texture map, so the uv pass is black"]
+    assert out.is_file()
+    # A textured scene's uv pass is not black, and is not warned of.
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        render_to_file(load_scene("scenes/textured.toml"), tmp_path / "t.png", 64, 48, pass_name="uv")
+    assert not [w for w in caught if issubclass(w.category, RaycasterWarning)]

@@ -40,6 +40,9 @@ from raycaster.viewer import state as state_module
 from raycaster.viewer.app import MAX_BODY_BYTES, create_app
 from raycaster.viewer.state import ViewerState
 
+#: The passes offered for an untextured scene (all of the test scenes here but
+#: scenes/textured.toml): the uv pass is filled only on the textured path.
+UNTEXTURED = [p for p in PASSES if p != "uv"]
 LECTURE = SCENES / "lecture.toml"
 SPOT = SCENES / "spotlight.toml"
 
@@ -170,7 +173,7 @@ def test_render_after_edits_is_the_clis_render_of_the_edited_file(tmp_path, caps
     assert response.json()["materials"]["shiny_50"]["shininess"] == 12
     assert response.json()["lights"][0]["position"] == [2.5, 3, 7]
     edited = edited_copy(tmp_path)
-    for pass_name in PASSES:
+    for pass_name in UNTEXTURED:
         got = c.get(f"/api/render?width=160&height=120&pass={pass_name}&format=png")
         assert got.status_code == 200 and got.headers["content-type"] == "image/png", got.text
         out = tmp_path / f"cli-{pass_name}.png"
@@ -391,7 +394,7 @@ def test_the_page_and_its_assets_are_served_with_the_pass_registry():
     page = c.get("/")
     assert page.status_code == 200 and page.headers["content-type"].startswith("text/html")
     config = json.loads(page.text.split('<script id="config" type="application/json">')[1].split("</script>")[0])
-    assert config["passes"] == list(PASSES)
+    assert config["passes"] == UNTEXTURED
     assert c.get("/static/viewer.js").headers["content-type"].startswith("text/javascript")
     assert c.get("/static/viewer.css").status_code == 200
 
@@ -681,13 +684,24 @@ def test_a_fault_of_the_server_is_500_one_line_and_it_keeps_serving(monkeypatch,
     assert c.get("/api/render?width=32&height=24").status_code == 200
 
 
+def test_a_textured_scene_offers_the_uv_pass():
+    state = ViewerState.from_file("scenes/textured.toml")
+    try:
+        assert state.passes == list(PASSES) and "uv" in state.passes
+        uv = png_pixels(state.encode(state.frame(64, 48).frame, "png", "uv"))
+        assert uv.any()  # the globe's UVs, not a black picture
+    finally:
+        state.close()
+        state.cleanup()
+
+
 def test_the_viewers_png_has_write_images_pixels_for_every_pass(tmp_path):
     """The viewer's PNG (written at zlib level 1) has the pixels of write_image's (level 6), pass by pass."""
     from raycaster.film import write_image
 
     state = ViewerState.from_file(SPOT)
     frame = state.frame(97, 61).frame
-    for pass_name in PASSES:
+    for pass_name in UNTEXTURED:
         out = tmp_path / f"{pass_name}.png"
         write_image(frame, out, pass_name=pass_name)
         expected = png_pixels(out)

@@ -164,11 +164,13 @@ def test_the_page_loads_and_shows_the_first_image(browser, viewer):
     img = browser.find_element(By.ID, "render")
     assert int(img.get_attribute("naturalWidth")) > 0
     assert img.get_attribute("data-version") == "0"
-    # The pass selector lists the film's registry, and the controls cover the lecture's values.
+    # The pass selector lists the film's registry (what the scene can fill),
+    # and the controls cover the lecture's values.
     passes = [o.get_attribute("value") for o in browser.find_elements(By.CSS_SELECTOR, "#pass option")]
     from raycaster.film import PASSES
 
-    assert passes == list(PASSES)
+    # The lecture scene has no texture map, so no uv pass (it would be black).
+    assert passes == [p for p in PASSES if p != "uv"]
     for key in ("materials.shiny_50.shininess", "lights[0].position[0]", "lights[0].diffuse[1]", "camera.eye[2]"):
         assert browser.find_elements(By.CSS_SELECTOR, f'input[type=number][data-key="{key}"]'), key
     assert browser.get_log("browser") == []  # no script errors, no failed requests

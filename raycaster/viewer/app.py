@@ -147,7 +147,7 @@ def create_app(
     """
     assets = _load_assets()
     stem = Path(state.doc.path).stem if state.doc.path is not None else "scene"
-    config = {"passes": list(PASSES), "scene": state.label.rstrip(": ") or "scene", "stem": stem}
+    config = {"passes": state.passes, "scene": state.label.rstrip(": ") or "scene", "stem": stem}
     # </ cannot close the script element that holds it.
     page = assets["index.html"].replace(b"{{CONFIG}}", json.dumps(config).replace("</", "<\\/").encode("utf-8"))
     hosts = None if allowed_hosts is None else {h.lower() for h in allowed_hosts}

@@ -126,6 +126,7 @@ class ViewerState:
             self._scene = doc.scene({})
         self._scene_version = 0
         self._json = self._scene_json_of(self._scene, {})
+        self.passes: list[str] = available_passes(self._scene)
         self._tmp = tempfile.TemporaryDirectory(prefix="raycaster-view-", dir=_scratch_dir())
 
     @classmethod
@@ -347,6 +348,23 @@ class ViewerState:
     def cleanup(self) -> None:
         """Remove the scratch folder (after :meth:`close`, once no request is running)."""
         self._tmp.cleanup()
+
+
+def available_passes(scene: Scene) -> list[str]:
+    """The passes worth offering for ``scene``: :data:`film.PASSES`, ``uv`` only where a material has a texture map.
+
+    The uv pass is filled on the textured path alone (``docs/formats.md``), so
+    for an untextured scene it would be black. An edit cannot add a texture (a
+    scene file's materials name none), so the list is fixed for the session.
+    """
+    from ..textures import has_maps
+
+    materials = list(scene.materials.values())
+    for obj in scene.objects:
+        tris = getattr(obj.shape, "triangles", None)
+        materials.extend(getattr(tris, "materials", None) or [])
+    textured = any(has_maps(m) for m in materials)
+    return [p for p in PASSES if p != "uv" or textured]
 
 
 def _scratch_dir() -> str | None:
