@@ -31,6 +31,7 @@ import copy
 import os
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -91,6 +92,9 @@ def natural_call(mesh, w, h, repeats, peers: bool) -> dict:
 
 
 def full_frame(mesh, w, h, repeats) -> dict:
+    # The camera is inside the sphere on purpose (every pixel hit): the warning
+    # that says so is expected, once per render, and would bury the tables.
+    warnings.filterwarnings("ignore", "the camera .* is inside object", raycaster.RaycasterWarning)
     eye = (0.0, 0.0, 0.0)
     scene = mesh_scene(mesh, w, h)
     scene.camera.eye = np.asarray(eye)
