@@ -159,8 +159,16 @@ def _sweep_list(sweeps) -> list[tuple[str, list]]:
         return []
     items = sweeps.items() if isinstance(sweeps, Mapping) else sweeps
     out = []
+    seen: list[tuple[tuple[str | int, ...], str]] = []
     for key, values in items:
-        parse_key(key)  # a key path, or SceneError
+        parts = parse_key(key)  # a key path, or SceneError
+        for other_parts, other in seen:
+            # The same value swept twice (or a table and a value inside it):
+            # the later sweep would overwrite the earlier in every frame.
+            n = min(len(parts), len(other_parts))
+            if parts[:n] == other_parts[:n]:
+                raise SequenceError(f"--sweep {key}: the value of --sweep {other} too; sweep each value once")
+        seen.append((parts, str(key)))
         values = list(values)
         if not values:
             raise SequenceError(f"--sweep {key}: no values")

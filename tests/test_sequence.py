@@ -165,6 +165,22 @@ def test_sweeps_form_their_product_first_key_slowest(scene_dir):
     assert plans[3].names == {"i": 3, "shininess": 5, "position": [4, 5, 6]}
 
 
+def test_a_value_swept_twice_is_refused(scene_dir):
+    # The later sweep overwrote the earlier in every frame: fov [1, 2] x fov [3, 4]
+    # made four frames of 3, 4, 3, 4, each rendered twice.
+    doc = SceneDocument.from_file(scene_dir / "scene" / "s.toml")
+    for sweeps in (
+        [("materials.m.shininess", [1, 5]), ("materials.m.shininess", [7, 9])],
+        [("materials.m.shininess", [1, 5]), ('materials."m".shininess', [7, 9])],
+        [("lights[0].position", [[1, 2, 3]]), ("lights[0]", [{"position": [4, 5, 6]}])],
+    ):
+        with pytest.raises(SceneError, match=r"--sweep .*: the value of --sweep .* too"):
+            seq.plan_frames(doc, sweeps)
+    # Sibling keys are a product as before.
+    plans = seq.plan_frames(doc, [("lights[0].position", [[1, 2, 3]]), ("materials.m.shininess", [1, 5])])
+    assert len(plans) == 2
+
+
 def test_turntable_orbits_look_at_rigidly(scene_dir):
     from scipy.spatial.transform import Rotation
 
