@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import SCENES, assert_finite
+from conftest import SCENES, assert_finite, assert_same_frame
 
 import raycaster
 from raycaster.errors import RaycasterWarning, SceneError
@@ -212,10 +212,10 @@ def test_the_printed_scene_renders_the_same_image_pixel_for_pixel(tmp_path, mesh
     assert proc.returncode == 0 and proc.stderr == "" and proc.stdout == ""
     assert f'file = "{path.resolve()}"' in elsewhere.read_text()
     assert 'file = "/' not in beside.read_text()
+    assert direct.alpha.any()  # the mesh is in view: not a blank frame on both sides
     for toml in (elsewhere, beside):
         frame = raycaster.render(raycaster.load_scene(toml))
-        for name in ("color", "alpha", "depth", "normal", "ambient", "diffuse", "specular"):
-            np.testing.assert_array_equal(getattr(frame, name), getattr(direct, name), err_msg=f"{toml}: {name}")
+        assert_same_frame(frame, direct)  # NaN/inf checked before the bit-for-bit comparison
     assert (direct.width, direct.height) == (W, H)
 
 
@@ -338,5 +338,6 @@ def test_a_printed_toml_scene_keeps_its_mesh_paths_meaning_the_same_files(tmp_pa
     stdout = run("render", str(source), "--print-scene", "--width", str(W)).stdout
     assert f'file = "{(SCENES / "meshes" / "torus.obj").resolve()}"' in stdout
     frame = raycaster.render(raycaster.load_scene(out))
-    np.testing.assert_array_equal(frame.color, direct.color)
+    assert direct.alpha.any()
+    assert_same_frame(frame, direct)
     assert (frame.width, frame.height) == (W, round(W * 360 / 480))

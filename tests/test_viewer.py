@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import SCENES, assert_finite
+from conftest import SCENES, assert_finite, assert_valid_frame
 
 pytest.importorskip("starlette")
 pytest.importorskip("httpx")
@@ -469,7 +469,11 @@ def test_an_edit_cancels_the_render_in_progress_and_the_newest_is_rendered(monke
     monkeypatch.setattr(state_module, "render", real_render)
     fresh = ViewerState(state.doc.__class__(state.doc.data, LECTURE))
     fresh.edit({"materials.shiny_50.shininess": 7})
-    np.testing.assert_array_equal(result.frame.color, fresh.frame(64, 48).frame.color)
+    want = fresh.frame(64, 48).frame
+    assert_valid_frame(result.frame)
+    assert_valid_frame(want)
+    assert want.color.any()
+    np.testing.assert_array_equal(result.frame.color, want.color)
 
 
 def test_concurrent_edits_never_interleave():
@@ -527,8 +531,12 @@ def test_renders_from_many_threads_each_see_one_whole_version():
         ref = ViewerState.from_file(LECTURE)
         if v:
             ref.edit({"materials.shiny_50.shininess": shininess})
-        expected[v] = ref.frame(80, 30).frame.color
+        want = ref.frame(80, 30).frame
+        assert_valid_frame(want)
+        assert want.color.any()
+        expected[v] = want.color
     for r in results:
+        assert_valid_frame(r.frame)
         np.testing.assert_array_equal(r.frame.color, expected[r.version])
 
 
