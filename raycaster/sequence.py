@@ -798,6 +798,15 @@ def render_sequence(
             raise OutputError(f"--contact-sheet {contact_sheet}: the contact sheet is a .png")
         if not _directory(Path(contact_sheet)).is_dir():
             raise OutputError(f"--contact-sheet {contact_sheet}: the folder does not exist")
+        # The sheet is written last: over a frame it would replace that frame
+        # (its manifest sha256 then wrong), over a texture or mesh the scene's data.
+        refuse_inputs(contact_sheet, inputs, "an input of this sequence")
+        sheet = os.path.realpath(contact_sheet)
+        for plan in plans:
+            if os.path.realpath(plan.output) == sheet:
+                raise OutputError(
+                    f"--contact-sheet {contact_sheet}: is frame {plan.index}'s output too; choose another name"
+                )
     # Every check passed: make the frames' folders (-o 'out/frame_{i}.exr' names
     # its folder, as a renderer's output path does), and none before.
     for folder in sorted({_frame_folder(p.output) for p in plans}):

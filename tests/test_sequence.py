@@ -496,6 +496,33 @@ def test_contact_sheet_tiles_the_frames(scene_dir, tmp_path, capsys):
     assert img[4 + 36 : 4 + 36 + 18, 4 : 4 + 48].max() > 150  # a caption is drawn
 
 
+def test_contact_sheet_over_a_frame_or_an_input_is_refused(scene_dir, tmp_path, capsys):
+    # The sheet, written last, replaced frame 0 (whose manifest sha256 was then
+    # wrong) or a file the scene reads, such as its mesh's material library.
+    out = tmp_path / "out"
+    out.mkdir()
+    mtl = scene_dir / "meshes" / "tet.mtl"
+    before = mtl.read_bytes()
+    args = ["render", str(scene_dir / "scene" / "s.toml"), "--sweep", "materials.m.shininess=[1, 5]", "-q"]
+    args += ["-o", str(out / "a{i}.png"), "--scheduler", "sync"]
+    capsys.readouterr()
+    assert main([*args, "--contact-sheet", str(out / "a0.png")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "is frame 0's output too" in err, err
+    from PIL import Image
+
+    texture = mtl.with_suffix(".png")
+    Image.new("RGB", (2, 2), (200, 100, 50)).save(texture)
+    original = texture.read_bytes()
+    mtl.write_text(MTL + "map_Kd tet.png\n")
+    assert main([*args, "--contact-sheet", str(texture)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "is an input of this sequence" in err, err
+    assert texture.read_bytes() == original
+    assert not list(out.iterdir())
+    mtl.write_bytes(before)
+
+
 def test_sync_needs_no_dask(scene_dir, tmp_path):
     code = (
         "import sys, raycaster; sys.modules['distributed'] = None; sys.modules['dask'] = None\n"
