@@ -24,6 +24,7 @@ never leave the process that built them. The choices are in ``docs/sequences.md`
 from __future__ import annotations
 
 import atexit
+import contextlib
 import hashlib
 import itertools
 import json
@@ -809,7 +810,10 @@ def render_sequence(
                 )
     # Every check passed: make the frames' folders (-o 'out/frame_{i}.exr' names
     # its folder, as a renderer's output path does), and none before.
+    made: list[Path] = []  # removed again, if still empty, when the job fails (an unreachable scheduler)
     for folder in sorted({_frame_folder(p.output) for p in plans}):
+        missing = [d for d in (folder, *folder.parents) if not d.exists()]
+        made.extend(reversed([d for d in missing if d not in made]))
         try:
             folder.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -886,6 +890,12 @@ def render_sequence(
                 payload.load(), todo, settings, finished, cancel, client=client, scheduler=scheduler, workers=workers,
                 timeout=timeout,
             )  # fmt: skip
+    except BaseException:
+        log.close()
+        for folder in reversed(made):
+            with contextlib.suppress(OSError):
+                folder.rmdir()  # only an empty one: a frame written stays
+        raise
     finally:
         log.close()
     result = SequenceResult(

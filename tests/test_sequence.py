@@ -447,6 +447,9 @@ def test_a_worker_with_other_versions_is_refused(scene_dir, tmp_path, monkeypatc
         (["--turntable", "2", "-o", "{d}/f{{i}}.png", "--scheduler", "nowhere"], "--scheduler: expected sync"),
         (["--turntable", "2", "-o", "{d}/f{{i}}.png", "--scheduler", "tcp://127.0.0.1:9", "--timeout", "1"],
          r"--scheduler tcp://127\.0\.0\.1:9: cannot reach a Dask scheduler within 1 s"),
+        # Found only once the folders are made: they are removed again.
+        (["--turntable", "2", "-o", "{d}/new/sub/f{{i}}.png", "--scheduler", "tcp://127.0.0.1:9", "--timeout", "1"],
+         r"--scheduler tcp://127\.0\.0\.1:9: cannot reach a Dask scheduler within 1 s"),
         (["--turntable", "2", "--sweep", "camera.up=[[0,1,0]]", "-o", "{d}/f{{i}}.png"], "turntable sets camera"),
         (["--turntable", "2"], "-o: a sequence needs an output pattern"),
         (["--turntable", "2", "-o", "{d}/f{{i}}.png", "--scheduler", "sync", "--workers", "2"], "--workers: only for"),
