@@ -254,6 +254,11 @@ def output_paths(template: str, plans: list[FramePlan], pass_name: str = "beauty
             ) from None
         except (ValueError, IndexError, TypeError) as exc:
             raise SequenceError(f"-o {template}: cannot format frame {plan.index}: {exc}") from None
+        longest = max((len(os.fsencode(part)) for part in path.parts), default=0)
+        if longest > 255:  # NAME_MAX: the OS's message would print the whole name ({i:99999999} made 100 MB)
+            raise SequenceError(
+                f"-o {template[:80]}: frame {plan.index}'s file name has a part of {longest} bytes, more than 255"
+            )
         if path in seen:
             raise SequenceError(f"-o {template}: frames {seen[path]} and {plan.index} would both be {path}")
         seen[path] = plan.index

@@ -443,6 +443,7 @@ def test_a_worker_with_other_versions_is_refused(scene_dir, tmp_path, monkeypatc
         (["--sweep", "materials.m.shininess=[1,5]", "-o", "{d}/f{{i}}.tif"], "unknown output extension"),
         (["--sweep", "materials.m.shininess=[1,5]", "-o", "/dev/null/f{{i}}.png"], "/dev/null is not a directory"),
         (["--sweep", "materials.m.shininess=[5,-1]", "-o", "{d}/new/f{{i}}.png"], "shininess: expected a number > 0"),
+        (["--sweep", "materials.m.shininess=[1,5]", "-o", "{d}/f{{i:300}}.png"], "a part of 305 bytes, more than 255"),
         (["--turntable", "2", "-o", "{d}/f{{i}}.png", "--turntable-axis", "0,0,0"], "--turntable-axis"),
         (["--turntable", "2", "-o", "{d}/f{{i}}.png", "--scheduler", "nowhere"], "--scheduler: expected sync"),
         (["--turntable", "2", "-o", "{d}/f{{i}}.png", "--scheduler", "tcp://127.0.0.1:9", "--timeout", "1"],
