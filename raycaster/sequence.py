@@ -24,6 +24,7 @@ never leave the process that built them. The choices are in ``docs/sequences.md`
 from __future__ import annotations
 
 import atexit
+import contextlib
 import hashlib
 import itertools
 import json
@@ -159,8 +160,16 @@ def _sweep_list(sweeps) -> list[tuple[str, list]]:
         return []
     items = sweeps.items() if isinstance(sweeps, Mapping) else sweeps
     out = []
+    seen: list[tuple[tuple[str | int, ...], str]] = []
     for key, values in items:
-        parse_key(key)  # a key path, or SceneError
+        parts = parse_key(key)  # a key path, or SceneError
+        for other_parts, other in seen:
+            # The same value swept twice (or a table and a value inside it):
+            # the later sweep would overwrite the earlier in every frame.
+            n = min(len(parts), len(other_parts))
+            if parts[:n] == other_parts[:n]:
+                raise SequenceError(f"--sweep {key}: the value of --sweep {other} too; sweep each value once")
+        seen.append((parts, str(key)))
         values = list(values)
         if not values:
             raise SequenceError(f"--sweep {key}: no values")
@@ -245,6 +254,11 @@ def output_paths(template: str, plans: list[FramePlan], pass_name: str = "beauty
             ) from None
         except (ValueError, IndexError, TypeError) as exc:
             raise SequenceError(f"-o {template}: cannot format frame {plan.index}: {exc}") from None
+        longest = max((len(os.fsencode(part)) for part in path.parts), default=0)
+        if longest > 255:  # NAME_MAX: the OS's message would print the whole name ({i:99999999} made 100 MB)
+            raise SequenceError(
+                f"-o {template[:80]}: frame {plan.index}'s file name has a part of {longest} bytes, more than 255"
+            )
         if path in seen:
             raise SequenceError(f"-o {template}: frames {seen[path]} and {plan.index} would both be {path}")
         seen[path] = plan.index
@@ -790,9 +804,21 @@ def render_sequence(
             raise OutputError(f"--contact-sheet {contact_sheet}: the contact sheet is a .png")
         if not _directory(Path(contact_sheet)).is_dir():
             raise OutputError(f"--contact-sheet {contact_sheet}: the folder does not exist")
+        # The sheet is written last: over a frame it would replace that frame
+        # (its manifest sha256 then wrong), over a texture or mesh the scene's data.
+        refuse_inputs(contact_sheet, inputs, "an input of this sequence")
+        sheet = os.path.realpath(contact_sheet)
+        for plan in plans:
+            if os.path.realpath(plan.output) == sheet:
+                raise OutputError(
+                    f"--contact-sheet {contact_sheet}: is frame {plan.index}'s output too; choose another name"
+                )
     # Every check passed: make the frames' folders (-o 'out/frame_{i}.exr' names
     # its folder, as a renderer's output path does), and none before.
+    made: list[Path] = []  # removed again, if still empty, when the job fails (an unreachable scheduler)
     for folder in sorted({_frame_folder(p.output) for p in plans}):
+        missing = [d for d in (folder, *folder.parents) if not d.exists()]
+        made.extend(reversed([d for d in missing if d not in made]))
         try:
             folder.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -869,6 +895,12 @@ def render_sequence(
                 payload.load(), todo, settings, finished, cancel, client=client, scheduler=scheduler, workers=workers,
                 timeout=timeout,
             )  # fmt: skip
+    except BaseException:
+        log.close()
+        for folder in reversed(made):
+            with contextlib.suppress(OSError):
+                folder.rmdir()  # only an empty one: a frame written stays
+        raise
     finally:
         log.close()
     result = SequenceResult(

@@ -165,6 +165,22 @@ def test_sweeps_form_their_product_first_key_slowest(scene_dir):
     assert plans[3].names == {"i": 3, "shininess": 5, "position": [4, 5, 6]}
 
 
+def test_a_value_swept_twice_is_refused(scene_dir):
+    # The later sweep overwrote the earlier in every frame: fov [1, 2] x fov [3, 4]
+    # made four frames of 3, 4, 3, 4, each rendered twice.
+    doc = SceneDocument.from_file(scene_dir / "scene" / "s.toml")
+    for sweeps in (
+        [("materials.m.shininess", [1, 5]), ("materials.m.shininess", [7, 9])],
+        [("materials.m.shininess", [1, 5]), ('materials."m".shininess', [7, 9])],
+        [("lights[0].position", [[1, 2, 3]]), ("lights[0]", [{"position": [4, 5, 6]}])],
+    ):
+        with pytest.raises(SceneError, match=r"--sweep .*: the value of --sweep .* too"):
+            seq.plan_frames(doc, sweeps)
+    # Sibling keys are a product as before.
+    plans = seq.plan_frames(doc, [("lights[0].position", [[1, 2, 3]]), ("materials.m.shininess", [1, 5])])
+    assert len(plans) == 2
+
+
 def test_turntable_orbits_look_at_rigidly(scene_dir):
     from scipy.spatial.transform import Rotation
 
@@ -427,9 +443,13 @@ def test_a_worker_with_other_versions_is_refused(scene_dir, tmp_path, monkeypatc
         (["--sweep", "materials.m.shininess=[1,5]", "-o", "{d}/f{{i}}.tif"], "unknown output extension"),
         (["--sweep", "materials.m.shininess=[1,5]", "-o", "/dev/null/f{{i}}.png"], "/dev/null is not a directory"),
         (["--sweep", "materials.m.shininess=[5,-1]", "-o", "{d}/new/f{{i}}.png"], "shininess: expected a number > 0"),
+        (["--sweep", "materials.m.shininess=[1,5]", "-o", "{d}/f{{i:300}}.png"], "a part of 305 bytes, more than 255"),
         (["--turntable", "2", "-o", "{d}/f{{i}}.png", "--turntable-axis", "0,0,0"], "--turntable-axis"),
         (["--turntable", "2", "-o", "{d}/f{{i}}.png", "--scheduler", "nowhere"], "--scheduler: expected sync"),
         (["--turntable", "2", "-o", "{d}/f{{i}}.png", "--scheduler", "tcp://127.0.0.1:9", "--timeout", "1"],
+         r"--scheduler tcp://127\.0\.0\.1:9: cannot reach a Dask scheduler within 1 s"),
+        # Found only once the folders are made: they are removed again.
+        (["--turntable", "2", "-o", "{d}/new/sub/f{{i}}.png", "--scheduler", "tcp://127.0.0.1:9", "--timeout", "1"],
          r"--scheduler tcp://127\.0\.0\.1:9: cannot reach a Dask scheduler within 1 s"),
         (["--turntable", "2", "--sweep", "camera.up=[[0,1,0]]", "-o", "{d}/f{{i}}.png"], "turntable sets camera"),
         (["--turntable", "2"], "-o: a sequence needs an output pattern"),
@@ -478,6 +498,33 @@ def test_contact_sheet_tiles_the_frames(scene_dir, tmp_path, capsys):
 
     np.testing.assert_array_equal(img[4 : 4 + 36, 4 : 4 + 48], read_display(out / "a0.exr"))
     assert img[4 + 36 : 4 + 36 + 18, 4 : 4 + 48].max() > 150  # a caption is drawn
+
+
+def test_contact_sheet_over_a_frame_or_an_input_is_refused(scene_dir, tmp_path, capsys):
+    # The sheet, written last, replaced frame 0 (whose manifest sha256 was then
+    # wrong) or a file the scene reads, such as its mesh's material library.
+    out = tmp_path / "out"
+    out.mkdir()
+    mtl = scene_dir / "meshes" / "tet.mtl"
+    before = mtl.read_bytes()
+    args = ["render", str(scene_dir / "scene" / "s.toml"), "--sweep", "materials.m.shininess=[1, 5]", "-q"]
+    args += ["-o", str(out / "a{i}.png"), "--scheduler", "sync"]
+    capsys.readouterr()
+    assert main([*args, "--contact-sheet", str(out / "a0.png")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "is frame 0's output too" in err, err
+    from PIL import Image
+
+    texture = mtl.with_suffix(".png")
+    Image.new("RGB", (2, 2), (200, 100, 50)).save(texture)
+    original = texture.read_bytes()
+    mtl.write_text(MTL + "map_Kd tet.png\n")
+    assert main([*args, "--contact-sheet", str(texture)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "is an input of this sequence" in err, err
+    assert texture.read_bytes() == original
+    assert not list(out.iterdir())
+    mtl.write_bytes(before)
 
 
 def test_sync_needs_no_dask(scene_dir, tmp_path):
