@@ -279,7 +279,7 @@ def test_light_material_and_camera_edits_rebuild_no_bvh():
         state.edit(edit)
         state.frame(160, 120)
     counts = scene_cache(state.current_scene()).counts
-    # (A re-parsed primitive is tessellated again, about a millisecond a sphere; its BVH is kept.)
+    # (A re-parsed primitive finds its cached triangles by its parameters; its BVH is kept.)
     assert counts["bvh"] == before["bvh"] >= 1
 
 
@@ -298,6 +298,9 @@ def test_light_material_and_camera_edits_rebuild_no_bvh():
         ({"camera.eye": [0, 0, 0]}, "camera"),  # at the look_at point: no view direction
         ({"camera..eye": [0, 0, 1]}, "not a key path"),
         ({"materials.shiny_50.shininess": 5, "lights[0].cutoff": 10}, "lights[0].cutoff"),  # all or nothing
+        # Only the scene file's own files are opened (no probing of the server's disk).
+        ({"objects[0]": {"shape": "mesh", "file": "/etc/hostname"}}, "objects[0].file: the viewer opens only"),
+        ({"objects[1].shape": "mesh", "objects[1].file": "../x.obj"}, "objects[1].file: the viewer opens only"),
     ],
 )
 def test_a_bad_edit_is_400_one_line_and_changes_nothing(body, fragment):

@@ -184,6 +184,7 @@ class ViewerState:
             canonical[format_key(parts)] = plain(value)
         with self._state_lock:  # one edit at a time: a second waits here, then merges onto the first
             merged = _merge(self._edits, canonical)
+            _refuse_new_files(self.doc, merged)
             with self._doc_lock:
                 # Only a check (and the values in effect, for the JSON): the
                 # scene to render is made under the render lock.
@@ -365,6 +366,24 @@ def available_passes(scene: Scene) -> list[str]:
         materials.extend(getattr(tris, "materials", None) or [])
     textured = any(has_maps(m) for m in materials)
     return [p for p in PASSES if p != "uv" or textured]
+
+
+def _refuse_new_files(doc: SceneDocument, edits: Mapping[str, Any]) -> None:
+    """Refuse edits that name a file the scene file does not: the viewer opens only the scene's own files.
+
+    Anyone who can reach the server could otherwise have it read any mesh file
+    (and the textures its MTL names) its user can, and learn which paths exist
+    from the errors. A mesh is changed in the scene file, not through the page.
+    """
+    before = [o.get("file") if isinstance(o, Mapping) else None for o in doc.data.get("objects", []) or []]
+    after = doc.with_values(edits).get("objects", []) or []
+    for i, obj in enumerate(after):
+        file = obj.get("file") if isinstance(obj, Mapping) else None
+        if file is not None and (i >= len(before) or file != before[i]):
+            raise SceneError(
+                f"{doc.label}objects[{i}].file: the viewer opens only the files the scene file names "
+                "(change the mesh in the scene file)"
+            )
 
 
 def _scratch_dir() -> str | None:
