@@ -76,10 +76,14 @@ def _start_local(workers: int, threads: int) -> tuple[LocalCluster, Client]:
     # Read when numba and OpenImageIO are imported: set in each worker's
     # environment before it starts (configure_threads sets OpenImageIO's and Embree's again).
     env = {name: str(threads) for name in ("NUMBA_NUM_THREADS", "OPENIMAGEIO_THREADS", "OMP_NUM_THREADS")}
+    # Only CRITICAL from the cluster's own loggers (its worker processes share this
+    # process's stderr): at ERROR, a worker whose scheduler closed first on Ctrl-C
+    # printed a heartbeat traceback after the one-line stop message. Every failure
+    # that matters reaches the client as a future's error, which the CLI reports in one line.
     with dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES}):
         cluster = LocalCluster(
             n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-            env=env, silence_logs=logging.ERROR,
+            env=env, silence_logs=logging.CRITICAL,
         )  # fmt: skip
     return cluster, Client(cluster)
 
