@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from .errors import SceneError
-from .parser import parse_scene, read_document
+from .parser import _BARE_KEY, parse_scene, read_document
 from .scene import Scene
 
 __all__ = ["SceneDocument", "format_key", "parse_key", "parse_values", "plain"]
@@ -110,7 +110,7 @@ def format_key(parts: tuple[str | int, ...]) -> str:
         if isinstance(p, int):
             out += f"[{p}]"
         else:
-            seg = p if re.fullmatch(r"[A-Za-z0-9_-]+", p) else '"' + p.replace("\\", "\\\\").replace('"', '\\"') + '"'
+            seg = p if _BARE_KEY.fullmatch(p) else '"' + p.replace("\\", "\\\\").replace('"', '\\"') + '"'
             out += f".{seg}" if out else seg
     return out
 

@@ -46,7 +46,7 @@ import numpy as np
 
 from .edits import SceneDocument, format_key, parse_key, plain
 from .errors import RaycasterWarning, SceneError
-from .film import OutputError
+from .film import OutputError, _directory
 
 __all__ = [
     "MANIFEST",
@@ -266,13 +266,9 @@ def output_paths(template: str, plans: list[FramePlan], pass_name: str = "beauty
         plan.output = path
 
 
-def _frame_folder(path: Path) -> Path:
-    return path.parent if str(path.parent) else Path(".")
-
-
 def manifest_path(plans: list[FramePlan]) -> Path:
     """``manifest.jsonl`` in the folder holding every output (their common folder)."""
-    dirs = {os.path.abspath(p.output.parent if str(p.output.parent) else ".") for p in plans}
+    dirs = {os.path.abspath(_directory(p.output)) for p in plans}
     return Path(os.path.commonpath(sorted(dirs))) / MANIFEST
 
 
@@ -792,8 +788,6 @@ def render_sequence(
     for plan in plans:
         refuse_inputs(plan.output, inputs, "an input of this sequence")
     if contact_sheet is not None:
-        from .film import _directory
-
         try:
             import PIL  # noqa: F401
         except ImportError:
@@ -816,7 +810,7 @@ def render_sequence(
     # Every check passed: make the frames' folders (-o 'out/frame_{i}.exr' names
     # its folder, as a renderer's output path does), and none before.
     made: list[Path] = []  # removed again, if still empty, when the job fails (an unreachable scheduler)
-    for folder in sorted({_frame_folder(p.output) for p in plans}):
+    for folder in sorted({_directory(p.output) for p in plans}):
         missing = [d for d in (folder, *folder.parents) if not d.exists()]
         made.extend(reversed([d for d in missing if d not in made]))
         try:
