@@ -153,7 +153,12 @@ def hit_uv(prep: PreparedScene, g: np.ndarray, bary: np.ndarray) -> np.ndarray:
 
 
 def trace(
-    prep: PreparedScene, origins: np.ndarray, directions: np.ndarray, *, want_uv: bool | None = None
+    prep: PreparedScene,
+    origins: np.ndarray,
+    directions: np.ndarray,
+    *,
+    want_uv: bool | None = None,
+    curve: np.ndarray | None = None,
 ) -> SurfaceHits:
     """Intersect camera-relative rays and build the surface record of the hits.
 
@@ -169,6 +174,8 @@ def trace(
     want_uv : bool, optional
         Work out the hits' texture coordinates (:attr:`SurfaceHits.uv`);
         default: when some material has a texture (``prep.textured``).
+    curve : (n_objects, 35) float64, optional
+        :func:`curve_table` of ``prep``, when the caller has it already.
     """
     o = _float_rays(origins)
     d = _float_rays(directions)
@@ -176,16 +183,18 @@ def trace(
     kern = kernels.get(prep.options)
     want_uv = (prep.textured if want_uv is None else want_uv) and prep.uv.shape[0] > 0
     if kern is not None and hits.t.shape[0]:
-        lanes, t, point, n, ng, obj, tri, mat, refine, uv = kern.surface(
+        # Refines the hits on curved parts itself (kernels_numba.refine_lane).
+        lanes, t, point, n, ng, obj, tri, mat, uv = kern.surface(
             hits.geom, hits.prim, hits.u, hits.v, hits.ng, hits.t, o, d,
             prep.offsets, prep.vertex_normals, prep.flat, prep.curved, prep.material,
-            prep.vertices, prep.faces, prep.placement, prep.uv, want_uv,
+            prep.vertices, prep.faces, prep.placement, curve_table(prep) if curve is None else curve,
+            prep.uv, want_uv,
         )  # fmt: skip
     else:
         lanes, t, point, n, ng, obj, tri, mat, refine, bary = _surface_numpy(prep, hits, o, d)
         uv = hit_uv(prep, prep.offsets[obj] + tri, bary) if want_uv else None
-    if refine.any():
-        _refine_curved(prep, o, d, lanes, t, point, n, obj, refine)
+        if refine.any():
+            _refine_curved(prep, o, d, lanes, t, point, n, obj, refine)
     uv = uv if want_uv else None
     return SurfaceHits(
         lanes=lanes, t=t, point=point, normal=n, geometric_normal=ng, obj=obj, triangle=tri, material=mat, uv=uv
@@ -222,6 +231,33 @@ def _refine_curved(prep, o, d, lanes, t, point, n, obj, refine) -> None:
         n_world = transform_normals(prep.scene.objects[k].transform, n_obj)
         n_world[np.einsum("ij,ij->i", n_world, d_k) > 0.0] *= -1.0
         n[sel] = n_world
+
+
+def curve_table(prep: PreparedScene) -> np.ndarray:
+    """Per object, the quadric its curved triangles approximate, for ``kernels_numba.refine_lane``.
+
+    Returns
+    -------
+    (n_objects, 35) float64
+        Column 0 the kind (``shapes.QUADRIC_*``; 0 for an object with no
+        curved part), 1-12 the top three rows of the inverse transform
+        (``prep.inverse``), 13-21 the normal matrix (the inverse transpose of
+        the linear part, as :func:`raycaster.transform.transform_normals`
+        takes it), 22-24 ``prep.origin`` (the rays are relative to it), and
+        25-34 the shape's :meth:`~raycaster.shapes.Shape.quadric` parameters.
+    """
+    table = np.zeros((len(prep.scene.objects), 35))
+    for k, obj in enumerate(prep.scene.objects):
+        quadric = obj.shape.quadric()
+        if quadric is None:
+            continue
+        code, params = quadric
+        table[k, 0] = code
+        table[k, 1:13] = prep.inverse[k][:3, :4].ravel()
+        table[k, 13:22] = np.linalg.inv(obj.transform[:3, :3]).T.ravel()
+        table[k, 22:25] = prep.origin
+        table[k, 25 : 25 + len(params)] = params
+    return table
 
 
 def shade_surface(
@@ -361,6 +397,8 @@ class _BandContext:
     #: col1``, the screen rectangle of their boxes, outside which nothing is tested.
     bounds: np.ndarray | None
     rect: np.ndarray | None
+    #: :func:`curve_table`: the quadric each object's curved triangles approximate.
+    curve: np.ndarray | None = None
 
 
 def _context(prep: PreparedScene) -> _BandContext:
@@ -371,8 +409,7 @@ def _context(prep: PreparedScene) -> _BandContext:
     # A texture needs the hits' UVs between the surface record and the
     # shading, which the fused loops do not carry: a textured scene takes the
     # staged path (trace, shade_surface, film), an untextured one is untouched.
-    fused = kern is not None and prep.options.fuse and not prep.any_curved and not prep.accel.empty
-    fused = fused and not prep.textured
+    fused = kern is not None and prep.options.fuse and not prep.accel.empty and not prep.textured
     direct = fused and hasattr(prep.accel, "top_handle")
     return _BandContext(
         kern=kern,
@@ -385,11 +422,12 @@ def _context(prep: PreparedScene) -> _BandContext:
         table=table,
         power=specular_powers(prep),
         total_ambient=_total_ambient(prep),
-        # No hit needs refining onto a quadric: surface, shading and film in one pass.
+        # Surface (curved parts refined), shading and film in one compiled pass.
         fused=fused,
         direct_scene=prep.accel.top_handle if direct else None,
         bounds=bounds,
         rect=rect,
+        curve=curve_table(prep) if kern is not None else None,
     )
 
 
@@ -556,7 +594,7 @@ def _render_band(
         ctx.kern.render_band_direct(
             ctx.direct_scene, *_view(prep, ctx), row0, row1, first, last,
             prep.accel.normal_matrices, prep.offsets, prep.vertex_normals, prep.flat, prep.material,
-            prep.vertices, prep.faces, prep.placement,
+            prep.vertices, prep.faces, prep.placement, prep.curved, ctx.curve,
             prep.rho_a, prep.rho_d, prep.rho_s, prep.alpha, ctx.power, ctx.total_ambient, ctx.codes, ctx.table,
             ctx.basis[2], prep.scene.image.background,
             out.color, out.alpha, out.depth, out.normal, out.ambient, out.diffuse, out.specular,
@@ -604,11 +642,11 @@ def _shade_rays(
             samples, hits["geomID"], hits["primID"], hits["u"], hits["v"], hits["Ng"], hits["tfar"],
             origins, directions, prep.offsets, prep.vertex_normals, prep.flat, prep.curved, prep.material,
             prep.rho_a, prep.rho_d, prep.rho_s, prep.alpha, ctx.power, ctx.total_ambient, ctx.codes, ctx.table,
-            eye, w, background, first, last, width, prep.vertices, prep.faces, prep.placement,
+            eye, w, background, first, last, width, prep.vertices, prep.faces, prep.placement, ctx.curve,
             out.color, out.alpha, out.depth, out.normal, out.ambient, out.diffuse, out.specular,
         )  # fmt: skip
         return  # untextured: the uv pass stays 0
-    surf = trace(prep, origins, directions)
+    surf = trace(prep, origins, directions, curve=ctx.curve)
     ambient, diffuse, specular, _ = shade_surface(prep, surf, directions, ctx=ctx)
     _film_uv(surf, samples, count, out, None if spans is None else (first, last, width))
     if kern is None:

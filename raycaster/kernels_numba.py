@@ -1,7 +1,8 @@
 """The compiled loops (numba); imported by :func:`raycaster.kernels.get` only.
 
 The maths lives in per-lane functions, written once: :func:`exact_hit` (a
-hit's triangle met again in float64), :func:`surface_point` (the surface record
+hit's triangle met again in float64), :func:`refine_lane` (a hit on a curved
+primitive part moved onto its quadric), :func:`surface_point` (the surface record
 of one hit), :func:`shade_lane` (the lecture's model at one point, every light)
 and :func:`_write_pixel` (the box filter's last step). Every compiled path is a
 loop around them:
@@ -9,8 +10,9 @@ loop around them:
 - :func:`surface`, :func:`shade` and :func:`film`, the unfused stages of
   :func:`raycaster.integrator.trace` and :func:`~raycaster.integrator.shade_surface`
   (and of :func:`raycaster.single_ray.shade_ray`);
-- :func:`render_band`, the three in one call per band of traced rays, for scenes
-  with nothing to refine onto a quadric;
+- :func:`render_band`, the three in one call per band of traced rays, for
+  untextured scenes (a hit on a primitive's curved part is refined onto its
+  quadric by :func:`refine_lane`, on every compiled path);
 - :func:`render_band_direct`, camera ray to film per pixel with Embree called on
   packets of eight from the loop (the ``embree`` backend at one sample per pixel).
 
@@ -36,6 +38,7 @@ from numba import njit
 from .accel import capi
 from .accel.embree import world_normal
 from .lights import AMBIENT, DIRECTIONAL, SPOT
+from .shapes import QUADRIC_CYLINDER, QUADRIC_SPHERE
 
 jit = njit(nogil=True, cache=True, error_model="numpy")
 inline = njit(nogil=True, cache=True, error_model="numpy", inline="always")
@@ -305,10 +308,146 @@ def exact_hit(g, k, ox, oy, oz, dx, dy, dz, vertices, faces, placement, t, u, v,
     return t, u, v, gx, gy, gz
 
 
+# -- Curved primitive parts: hits moved onto the true quadric ---------------------------------
+
+
+
+@inline
+def _roots_lane(a, b, c):
+    """:func:`raycaster.shapes._roots` of one ray: the roots of ``a t^2 + 2 b t + c``, smaller first, NaN if none."""
+    disc = math.sqrt(max(b * b - a * c, 0.0))
+    q = -(b + math.copysign(disc, b))
+    t0 = q / a
+    t1 = c / q
+    if not math.isfinite(t0):
+        t0 = np.nan
+    if not math.isfinite(t1):
+        t1 = np.nan
+    # np.fmin / np.fmax: a NaN loses to a number.
+    if math.isnan(t0):
+        return t1, t1
+    if math.isnan(t1):
+        return t0, t0
+    return min(t0, t1), max(t0, t1)
+
+
+@inline
+def _first_root_lane(near, far, ok_near, ok_far, t_hint):
+    """:func:`raycaster.shapes._first_root` of one ray (``ok_*``: that root lies on the surface)."""
+    ok_near = ok_near and near > 0.0
+    ok_far = ok_far and far > 0.0
+    closest = far if abs(far - t_hint) < abs(near - t_hint) else near
+    if math.isnan(closest):
+        closest = far if math.isnan(near) else near
+    if math.isnan(closest):
+        closest = t_hint
+    if ok_near:
+        return near
+    if ok_far:
+        return far
+    return closest
+
+
+@inline
+def refine_lane(curve, k, ox, oy, oz, dx, dy, dz, t_hint):
+    """A hit on a curved part of object ``k``'s primitive moved onto its quadric: ``t`` and the world normal.
+
+    The compiled ``raycaster.integrator._refine_curved`` of one ray and the
+    shape's ``refine`` (:class:`raycaster.shapes.Sphere`, ``Cylinder``,
+    ``Cone``) in the same steps: the camera-relative ray (float64) taken into
+    object space by the inverse transform, the first root ahead on the
+    surface, the object-space normal there, turned into the world by the normal
+    matrix, normalised and turned to face the viewer. ``curve`` is
+    :func:`raycaster.integrator.curve_table`'s (rows: kind, the inverse
+    transform's top three rows, the normal matrix, the origin, the shape's
+    :meth:`~raycaster.shapes.Shape.quadric` parameters).
+    """
+    row = curve[k]
+    kind = int(row[0])
+    # World origin of the ray, then object space (rows 1..12: the inverse's [A | t]).
+    wx, wy, wz = ox + row[22], oy + row[23], oz + row[24]
+    qx = row[1] * wx + row[2] * wy + row[3] * wz + row[4]
+    qy = row[5] * wx + row[6] * wy + row[7] * wz + row[8]
+    qz = row[9] * wx + row[10] * wy + row[11] * wz + row[12]
+    ex = row[1] * dx + row[2] * dy + row[3] * dz
+    ey = row[5] * dx + row[6] * dy + row[7] * dz
+    ez = row[9] * dx + row[10] * dy + row[11] * dz
+    p = row[25:35]
+    if kind == QUADRIC_SPHERE:
+        cx, cy, cz = qx - p[0], qy - p[1], qz - p[2]
+        a = ex * ex + ey * ey + ez * ez
+        b = cx * ex + cy * ey + cz * ez
+        c = (cx * cx + cy * cy + cz * cz) - p[3] * p[3]
+        near, far = _roots_lane(a, b, c)
+        t = _first_root_lane(near, far, True, True, t_hint)
+        nx, ny, nz = (cx + t * ex) / p[3], (cy + t * ey) / p[3], (cz + t * ez) / p[3]
+        length = math.sqrt(nx * nx + ny * ny + nz * nz)
+        nx, ny, nz = nx / length, ny / length, nz / length
+    elif kind == QUADRIC_CYLINDER:
+        # p: base (3), unit axis (3), radius, height, capped.
+        cx, cy, cz = qx - p[0], qy - p[1], qz - p[2]
+        ax, ay, az = p[3], p[4], p[5]
+        o_a = cx * ax + cy * ay + cz * az
+        d_a = ex * ax + ey * ay + ez * az
+        opx, opy, opz = cx - o_a * ax, cy - o_a * ay, cz - o_a * az
+        dpx, dpy, dpz = ex - d_a * ax, ey - d_a * ay, ez - d_a * az
+        qa = dpx * dpx + dpy * dpy + dpz * dpz
+        qb = opx * dpx + opy * dpy + opz * dpz
+        qc = (opx * opx + opy * opy + opz * opz) - p[6] * p[6]
+        near, far = _roots_lane(qa, qb, qc)
+        capped = p[8] != 0.0
+        y0, y1 = o_a + near * d_a, o_a + far * d_a
+        t = _first_root_lane(
+            near, far, capped or (y0 >= 0.0 and y0 <= p[7]), capped or (y1 >= 0.0 and y1 <= p[7]), t_hint
+        )
+        nx, ny, nz = opx + t * dpx, opy + t * dpy, opz + t * dpz
+        length = math.sqrt(nx * nx + ny * ny + nz * nz)
+        nx, ny, nz = nx / length, ny / length, nz / length
+    else:
+        # QUADRIC_CONE; p: apex (3), unit axis (3), height h, radius r, (r / h)^2, capped.
+        cx, cy, cz = qx - p[0], qy - p[1], qz - p[2]
+        ax, ay, az = p[3], p[4], p[5]
+        h, r, kk = p[6], p[7], p[8]
+        o_a = cx * ax + cy * ay + cz * az
+        d_a = ex * ax + ey * ay + ez * az
+        opx, opy, opz = cx - o_a * ax, cy - o_a * ay, cz - o_a * az
+        dpx, dpy, dpz = ex - d_a * ax, ey - d_a * ay, ez - d_a * az
+        qa = (dpx * dpx + dpy * dpy + dpz * dpz) - kk * d_a * d_a
+        qb = (opx * dpx + opy * dpy + opz * dpz) - kk * o_a * d_a
+        qc = (opx * opx + opy * opy + opz * opz) - kk * o_a * o_a
+        near, far = _roots_lane(qa, qb, qc)
+        low = -np.inf if p[9] != 0.0 else -h
+        y0, y1 = o_a + near * d_a, o_a + far * d_a
+        t = _first_root_lane(near, far, y0 <= 0.0 and y0 >= low, y1 <= 0.0 and y1 >= low, t_hint)
+        sx, sy, sz = opx + t * dpx, opy + t * dpy, opz + t * dpz
+        length = math.sqrt(sx * sx + sy * sy + sz * sz)
+        if length > 0.0:
+            sx, sy, sz = sx / length, sy / length, sz / length
+        else:
+            sx, sy, sz = 0.0, 0.0, 0.0
+        # Cone._side_normal: h * radial + r * axis, normalised.
+        nx, ny, nz = h * sx + r * ax, h * sy + r * ay, h * sz + r * az
+        length = math.sqrt(nx * nx + ny * ny + nz * nz)
+        nx, ny, nz = nx / length, ny / length, nz / length
+    # transform_normals: the inverse transpose (rows 13..21), then unit length (zero stays zero).
+    mx = row[13] * nx + row[14] * ny + row[15] * nz
+    my = row[16] * nx + row[17] * ny + row[18] * nz
+    mz = row[19] * nx + row[20] * ny + row[21] * nz
+    length = math.sqrt(mx * mx + my * my + mz * mz)
+    if length > 0.0:
+        mx, my, mz = mx / length, my / length, mz / length
+    else:
+        mx, my, mz = 0.0, 0.0, 0.0
+    if mx * dx + my * dy + mz * dz > 0.0:
+        mx, my, mz = -mx, -my, -mz
+    return t, mx, my, mz
+
+
 @inline
 def surface_point(
-    k, prim, t, u, v, gx, gy, gz, ox, oy, oz, dx, dy, dz, offsets, vertex_normals, flat, vertices, faces, placement
-):
+    k, prim, t, u, v, gx, gy, gz, ox, oy, oz, dx, dy, dz, offsets, vertex_normals, flat, vertices, faces, placement,
+    curved, curve,
+):  # fmt: skip
     """The surface record of one hit: the numpy body of ``raycaster.integrator._surface_numpy``.
 
     ``k, prim``: the object and its triangle Embree reports; ``t, u, v, g``:
@@ -318,15 +457,17 @@ def surface_point(
     index; both normals are turned to face the viewer.
     """
     g, t, px, py, pz, sx, sy, sz, gx, gy, gz, _, _ = surface_point_uv(
-        k, prim, t, u, v, gx, gy, gz, ox, oy, oz, dx, dy, dz, offsets, vertex_normals, flat, vertices, faces, placement
-    )
+        k, prim, t, u, v, gx, gy, gz, ox, oy, oz, dx, dy, dz, offsets, vertex_normals, flat, vertices, faces, placement,
+        curved, curve,
+    )  # fmt: skip
     return g, t, px, py, pz, sx, sy, sz, gx, gy, gz
 
 
 @inline
 def surface_point_uv(
-    k, prim, t, u, v, gx, gy, gz, ox, oy, oz, dx, dy, dz, offsets, vertex_normals, flat, vertices, faces, placement
-):
+    k, prim, t, u, v, gx, gy, gz, ox, oy, oz, dx, dy, dz, offsets, vertex_normals, flat, vertices, faces, placement,
+    curved, curve,
+):  # fmt: skip
     """:func:`surface_point` and the hit's barycentric ``u, v`` on ``faces[g]`` (for its texture coordinates)."""
     g = offsets[k] + prim
     vx, vy, vz = -dx, -dy, -dz
@@ -361,6 +502,10 @@ def surface_point_uv(
     if gx * vx + gy * vy + gz * vz < 0.0:
         gx, gy, gz = -gx, -gy, -gz
         sx, sy, sz = -sx, -sy, -sz
+    if curved[g]:
+        # On a primitive's curved part: the true quadric's hit and normal
+        # (the geometric normal stays the triangle's, as in the numpy path).
+        t, sx, sy, sz = refine_lane(curve, k, ox, oy, oz, dx, dy, dz, t)
     px = ox + t * dx
     py = oy + t * dy
     pz = oz + t * dz
@@ -369,15 +514,16 @@ def surface_point_uv(
 
 @inline
 def surface_lane(
-    i, geom, prim, bu, bv, ng, tfar, origins, directions, offsets, vertex_normals, flat, vertices, faces, placement
-):
+    i, geom, prim, bu, bv, ng, tfar, origins, directions, offsets, vertex_normals, flat, vertices, faces, placement,
+    curved, curve,
+):  # fmt: skip
     """:func:`surface_point_uv` of hit ray ``i`` of a band's hit arrays (Embree's answers, float32)."""
     return surface_point_uv(
         geom[i], prim[i], np.float64(tfar[i]), np.float64(bu[i]), np.float64(bv[i]),
         np.float64(ng[i, 0]), np.float64(ng[i, 1]), np.float64(ng[i, 2]),
         np.float64(origins[i, 0]), np.float64(origins[i, 1]), np.float64(origins[i, 2]),
         np.float64(directions[i, 0]), np.float64(directions[i, 1]), np.float64(directions[i, 2]),
-        offsets, vertex_normals, flat, vertices, faces, placement,
+        offsets, vertex_normals, flat, vertices, faces, placement, curved, curve,
     )  # fmt: skip
 
 
@@ -481,9 +627,12 @@ def shade_lane(px, py, pz, nx, ny, nz, vx, vy, vz, q, rho_a, rho_d, rho_s, alpha
 @jit
 def surface(
     geom, prim, bu, bv, ng, tfar, origins, directions, offsets, vertex_normals, flat, curved, material,
-    vertices, faces, placement, uv_table, want_uv,
+    vertices, faces, placement, curve, uv_table, want_uv,
 ):  # fmt: skip
     """:func:`surface_lane` over the lanes that hit; the arrays of ``raycaster.integrator._surface_numpy``.
+
+    Hits on curved primitive parts are refined here, onto their quadrics
+    (:func:`refine_lane`; ``curve`` from :func:`raycaster.integrator.curve_table`).
 
     With ``want_uv``, ``uv`` (m, 2) holds each hit's texture coordinates,
     ``raycaster.integrator.hit_uv`` of its barycentrics and the corner UVs
@@ -502,7 +651,6 @@ def surface(
     obj = np.empty(m, np.int64)
     tri = np.empty(m, np.int64)
     mat = np.empty(m, np.int32)
-    refine = np.empty(m, np.bool_)
     uv = np.empty((m if want_uv else 0, 2))
     k = 0
     for i in range(n):
@@ -510,7 +658,7 @@ def surface(
             continue
         g, ti, px, py, pz, sx, sy, sz, gx, gy, gz, bu_k, bv_k = surface_lane(
             i, geom, prim, bu, bv, ng, tfar, origins, directions, offsets, vertex_normals, flat,
-            vertices, faces, placement,
+            vertices, faces, placement, curved, curve,
         )  # fmt: skip
         if want_uv:
             w0 = 1.0 - bu_k - bv_k
@@ -524,9 +672,8 @@ def surface(
         obj[k] = geom[i]
         tri[k] = prim[i]
         mat[k] = material[g]
-        refine[k] = curved[g]
         k += 1
-    return lanes, t, point, normal, gnormal, obj, tri, mat, refine, uv
+    return lanes, t, point, normal, gnormal, obj, tri, mat, uv
 
 
 @jit
@@ -633,22 +780,20 @@ _NO_UV = np.zeros((0, 3, 2))
 def render_band(
     samples, geom, prim, bu, bv, ng, tfar, origins, directions,
     offsets, vertex_normals, flat, curved, material, rho_a, rho_d, rho_s, alpha, power, total_ambient, codes, table,
-    eye, w, background, first, last, width, vertices, faces, placement,
+    eye, w, background, first, last, width, vertices, faces, placement, curve,
     color_out, alpha_out, depth_out, normal_out, ambient_out, diffuse_out, specular_out,
 ):  # fmt: skip
     """:func:`surface`, :func:`shade` and :func:`film` in one compiled call per band of traced rays.
 
-    For scenes with no curved primitive parts (whose hits must be refined onto
-    the quadric between the surface record and the shading), on the paths that
-    trace a band's rays first: the embreex backend, and several samples per
-    pixel. The rays are those of the spans ``first``, ``last`` of the band's
+    For untextured scenes, on the paths that trace a band's rays first: the
+    embreex backend, and several samples per pixel. The rays are those of the spans ``first``, ``last`` of the band's
     rows of ``width`` pixels, as in :func:`film`. The very loops the unfused
     stages run, so the image is theirs to the bit; what it saves is the Python
     between them (about 8 % of a 1024^2 render).
     """
-    lanes, _, point, normal, _, _, _, mat, _, _ = surface(
+    lanes, _, point, normal, _, _, _, mat, _ = surface(
         geom, prim, bu, bv, ng, tfar, origins, directions, offsets, vertex_normals, flat, curved, material,
-        vertices, faces, placement, _NO_UV, False,
+        vertices, faces, placement, curve, _NO_UV, False,
     )  # fmt: skip
     ambient, diffuse, specular = shade(
         point, normal, lanes, directions, mat, rho_a, rho_d, rho_s, alpha, power, total_ambient, codes, table
@@ -675,14 +820,14 @@ def _miss_pixel(pix, background, color_out, alpha_out, depth_out, normal_out, am
 @jit
 def render_band_direct(
     scene, perspective, basis, window, near, width, height, offset, row0, row1, first, last,
-    normal_matrices, offsets, vertex_normals, flat, material, vertices, faces, placement,
+    normal_matrices, offsets, vertex_normals, flat, material, vertices, faces, placement, curved, curve,
     rho_a, rho_d, rho_s, alpha, power, total_ambient, codes, table, w, background,
     color_out, alpha_out, depth_out, normal_out, ambient_out, diffuse_out, specular_out,
 ):  # fmt: skip
     """One band, one ray per pixel, from camera ray to film, Embree called on packets of 8 pixels.
 
-    The ``embree`` backend's path for a scene with nothing to refine at one
-    sample per pixel. Per row ``r`` of ``row0 .. row1 - 1``, the pixels outside
+    The ``embree`` backend's path for an untextured scene at one sample per
+    pixel. Per row ``r`` of ``row0 .. row1 - 1``, the pixels outside
     the cull's span ``first[i] .. last[i] - 1`` are misses; those inside go to
     Embree eight neighbours at a time (``rtcIntersect8``,
     :func:`raycaster.accel.capi.intersect8`: coherent primary rays share their
@@ -750,6 +895,7 @@ def render_band_direct(
                     k, words[8 * capi.PRIM_ID + j], np.float64(buf[8 * capi.TFAR + j]),
                     np.float64(buf[8 * capi.U + j]), np.float64(buf[8 * capi.V + j]), gx, gy, gz,
                     ox, oy, oz, dx, dy, dz, offsets, vertex_normals, flat, vertices, faces, placement,
+                    curved, curve,
                 )  # fmt: skip
                 ar, ag, ab, dr, dg, db, sr, sg, sb = shade_lane(
                     px, py, pz, sx, sy, sz, -dx, -dy, -dz, material[g],

@@ -25,6 +25,10 @@ import numpy as np
 FLAT = 0
 CURVED = 1
 
+#: What a shape's curved triangles approximate, for the compiled refinement
+#: (:meth:`Shape.quadric`, ``raycaster.kernels_numba.refine_lane``).
+QUADRIC_NONE, QUADRIC_SPHERE, QUADRIC_CYLINDER, QUADRIC_CONE = 0, 1, 2, 3
+
 #: Fewest and most segments around a curved primitive. The cap keeps a close-up
 #: (camera almost on the surface) to about a million triangles per sphere.
 MIN_SEGMENTS = 8
@@ -176,6 +180,15 @@ class Shape:
         """
         raise NotImplementedError
 
+    def quadric(self) -> tuple[int, list[float]] | None:
+        """The exact surface of the curved part for the compiled :meth:`refine`: ``(QUADRIC_*, parameters)``.
+
+        None for a shape with no curved part. ``raycaster.kernels_numba.refine_lane``
+        reads the parameters in the order each shape gives them, and computes
+        what the shape's :meth:`refine` does, step for step.
+        """
+        return None
+
 
 @dataclass
 class Sphere(Shape):
@@ -242,6 +255,9 @@ class Sphere(Shape):
             normals=unit,
             part=np.full(faces.shape[0], CURVED, dtype=np.int8),
         )
+
+    def quadric(self) -> tuple[int, list[float]]:
+        return QUADRIC_SPHERE, [*self.center, self.radius]
 
     def refine(self, origins, directions, t_hint):
         oc = origins - self.center
@@ -410,6 +426,10 @@ class Cylinder(Shape):
             parts.append((*_disc(self.base, -a, e1, e2, self.radius, n), FLAT))
         return _combine(parts)
 
+    def quadric(self) -> tuple[int, list[float]]:
+        height = float(np.linalg.norm(self.top - self.base))
+        return QUADRIC_CYLINDER, [*self.base, *self.axis, self.radius, height, float(self.capped)]
+
     def refine(self, origins, directions, t_hint):
         a = self.axis
         oc = origins - self.base
@@ -497,6 +517,10 @@ class Cone(Shape):
         if self.capped:
             parts.append((*_disc(self.base, -a, e1, e2, self.radius, n), FLAT))
         return _combine(parts)
+
+    def quadric(self) -> tuple[int, list[float]]:
+        h, r = self.height, self.radius
+        return QUADRIC_CONE, [*self.apex, *self.axis, h, r, (r / h) ** 2, float(self.capped)]
 
     def refine(self, origins, directions, t_hint):
         a = self.axis

@@ -22,6 +22,7 @@ from conftest import PASSES, SCENES, assert_finite, assert_same_frame, assert_va
 import raycaster
 from raycaster import integrator, kernels, schedule
 from raycaster.film import FRAME_CHANNELS
+from raycaster import Camera, Cone, Cylinder, Material, Scene, SceneObject, Sphere
 from raycaster.options import RenderOptions
 
 #: Scenes that cover every light type, both cameras, curved primitives (refined,
@@ -69,15 +70,12 @@ def test_compiled_kernels_match_numpy(name, samples, monkeypatch):
 @needs_numba
 @pytest.mark.parametrize("samples", [1, 3])
 @pytest.mark.parametrize(
-    "name", ["mesh", "spotlight", "orthographic", "colored-lights", "directional", "spot-penumbra"]
+    "name", ["mesh", "spotlight", "orthographic", "colored-lights", "directional", "spot-penumbra", "lecture"]
 )
 def test_fused_band_loop_matches_trace_and_shade_surface(name, samples):
     scene = load(name)
-    if raycaster.prepare(scene, 80, 60).any_curved:
-        # Primitive scenes with curved parts always take the unfused path; test
-        # the fused loop on their triangles by switching refinement off.
-        for obj in scene.objects:
-            obj.normals = "smooth"
+    # Curved primitive parts (the lecture's spheres) are refined inside the
+    # fused loops too (kernels_numba.refine_lane), as in the unfused ones.
     assert integrator._context(raycaster.prepare(scene, 80, 60)).fused
     fused = raycaster.render(scene, 80, 60, samples, 1)
     # Force trace + shade_surface + film on the same triangles.
@@ -429,16 +427,16 @@ def test_fused_loop_with_every_light_type_at_once(samples, monkeypatch):
         Light("spot", position=(0.0, 4.0, 3.0), direction=(0.0, -1.0, -0.7), diffuse=(0.7, 0.7, 0.9),
               specular=(0.8, 0.8, 0.8), cutoff_deg=30.0, exponent=2.0, penumbra_deg=5.0),
     ]  # fmt: skip
-    prep = raycaster.prepare(scene, 72, 54)
-    assert integrator._context(prep).fused
-    fused = raycaster.render(scene, 72, 54, samples, 2, prepared=prep)
+    assert integrator._context(raycaster.prepare(scene, 72, 54)).fused
+    fused = raycaster.render(scene, 72, 54, samples, 2)
     assert fused.specular.max() > 0 and fused.diffuse.max() > 0
-    prep._any_curved = True  # force the unfused compiled kernels on the same triangles
-    unfused = raycaster.render(scene, 72, 54, samples, 2, prepared=prep)
+    # The unfused compiled kernels on the same triangles.
+    unfused_options = RenderOptions(fuse=False)
+    assert not integrator._context(raycaster.prepare(scene, 72, 54, options=unfused_options)).fused
+    unfused = raycaster.render(scene, 72, 54, samples, 2, options=unfused_options)
     assert_same_frame(fused, unfused)
     monkeypatch.setenv("RAYCASTER_NUMBA", "0")
-    prep._any_curved = None
-    plain = raycaster.render(scene, 72, 54, samples, 2, prepared=prep)
+    plain = raycaster.render(scene, 72, 54, samples, 2)
     assert_frames_close(fused, plain)
 
 
@@ -622,3 +620,66 @@ def test_compiled_mesh_load_matches_numpy(monkeypatch, tmp_path):
         np.testing.assert_array_equal(compiled.vertices, plain.vertices)
         assert_finite(compiled.normals, plain.normals)
         np.testing.assert_allclose(compiled.normals, plain.normals, rtol=0, atol=1e-12)
+
+
+@needs_numba
+@pytest.mark.parametrize(
+    "shape",
+    [
+        Sphere(center=(0.3, -0.2, 0.1), radius=1.3),
+        Cylinder(base=(0.1, -1.0, 0.2), top=(0.4, 1.2, -0.3), radius=0.8, capped=True),
+        Cylinder(base=(0.0, -1.0, 0.0), top=(0.0, 1.0, 0.0), radius=0.7, capped=False),
+        Cone(base=(0.0, -0.5, 0.1), apex=(0.2, 1.5, 0.0), radius=0.9, capped=True),
+        Cone(base=(0.0, -0.5, 0.0), apex=(0.0, 1.0, 0.0), radius=0.6, capped=False),
+    ],
+    ids=["sphere", "cylinder", "tube", "cone", "open-cone"],
+)
+def test_compiled_refinement_is_the_shapes_own(shape):
+    """kernels_numba.refine_lane against the numpy refinement the renderer's numpy
+    path runs (Shape.refine under integrator._refine_curved's transforms), ray by
+    ray, under a rotated, non-uniformly scaled and moved object and a scene origin
+    away from 0: the same t to 1e-12 and world normal to 1e-9."""
+    from raycaster.integrator import curve_table
+    from raycaster.kernels_numba import refine_lane
+    from raycaster.transform import rotate, scale, transform_normals, transform_points, translate
+
+    scene = Scene(
+        camera=Camera(eye=np.array([0.5, 0.8, 6.0]), look_at=np.zeros(3)),
+        objects=[
+            SceneObject(
+                shape=shape,
+                material="m",
+                transform=translate([0.3, -0.4, 0.2]) @ rotate([1, 2, 0.5], 37.0) @ scale([1.4, 0.7, 1.1]),
+            )
+        ],
+        materials={"m": Material()},
+        lights=[],
+    )
+    prep = raycaster.prepare(scene, 32, 24)
+    table = curve_table(prep)
+    rng = np.random.default_rng(5)
+    # Rays from the eye (camera-relative, as the renderer has them) towards points
+    # near the object, and the triangle hit's t as a hint, a little off the truth.
+    m = scene.objects[0].transform
+    targets = transform_points(m, rng.uniform(-1.2, 1.2, (400, 3)))
+    o = np.broadcast_to(scene.camera.eye - prep.origin, (400, 3)).copy()
+    d = targets - scene.camera.eye
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    t_hint = np.linalg.norm(targets - scene.camera.eye, axis=1) * rng.uniform(0.98, 1.02, 400)
+    m_inv = prep.inverse[0]
+    t_np, n_obj = shape.refine(transform_points(m_inv, o + prep.origin), d @ m_inv[:3, :3].T, t_hint)
+    n_np = transform_normals(m, n_obj)
+    n_np[np.einsum("ij,ij->i", n_np, d) > 0.0] *= -1.0
+    got = np.array([refine_lane(table, 0, *o[i], *d[i], t_hint[i]) for i in range(400)])
+    assert np.isfinite(t_np).all() and np.isfinite(got).all()
+    np.testing.assert_allclose(got[:, 0], t_np, rtol=1e-12, atol=1e-12)
+    # A ray that misses the true surface (it grazes it, or hit an inscribed
+    # triangle only) gets the tangent point, where n.d is 0 to rounding and the
+    # facing flip may go either way: compare those normals up to sign.
+    grazing = np.abs(np.einsum("ij,ij->i", n_np, d)) < 1e-9
+    assert grazing.mean() < 0.5
+    # Near tangency the root is ill-conditioned (a sum's last-bit difference
+    # moves it by about the square root of that): normals to 1e-9 there.
+    np.testing.assert_allclose(got[~grazing, 1:], n_np[~grazing], rtol=0, atol=1e-9)
+    sign = np.sign(np.einsum("ij,ij->i", got[grazing, 1:], n_np[grazing]))
+    np.testing.assert_allclose(got[grazing, 1:] * sign[:, None], n_np[grazing], rtol=0, atol=1e-9)
