@@ -311,7 +311,6 @@ def exact_hit(g, k, ox, oy, oz, dx, dy, dz, vertices, faces, placement, t, u, v,
 # -- Curved primitive parts: hits moved onto the true quadric ---------------------------------
 
 
-
 @inline
 def _roots_lane(a, b, c):
     """:func:`raycaster.shapes._roots` of one ray: the roots of ``a t^2 + 2 b t + c``, smaller first, NaN if none."""

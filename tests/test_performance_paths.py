@@ -20,9 +20,8 @@ import pytest
 from conftest import PASSES, SCENES, assert_finite, assert_same_frame, assert_valid_frame
 
 import raycaster
-from raycaster import integrator, kernels, schedule
+from raycaster import Camera, Cone, Cylinder, Material, Scene, SceneObject, Sphere, integrator, kernels, schedule
 from raycaster.film import FRAME_CHANNELS
-from raycaster import Camera, Cone, Cylinder, Material, Scene, SceneObject, Sphere
 from raycaster.options import RenderOptions
 
 #: Scenes that cover every light type, both cameras, curved primitives (refined,
