@@ -20,6 +20,7 @@ import stat
 import struct
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -176,6 +177,19 @@ class Frame:
             for name, channels in PASS_CHANNELS
         })  # fmt: skip
 
+    @classmethod
+    def _from_block(cls, block: np.ndarray, height: int, width: int) -> Frame:
+        """A frame whose passes but ``uv`` are consecutive views of ``block`` ((H W C,) float32, C = all but uv)."""
+        passes, start = {}, 0
+        for name, channels in PASS_CHANNELS:
+            if name == "uv":
+                continue
+            n = height * width * channels
+            shape = (height, width) if channels == 1 else (height, width, channels)
+            passes[name] = block[start : start + n].reshape(shape)
+            start += n
+        return cls(**passes, uv=np.zeros((height, width, 2), np.float32))
+
     def _repr_png_(self) -> bytes:
         """The beauty as the 8-bit sRGB PNG :func:`write_image` writes: what a notebook shows for a frame."""
         from .display import png_bytes
@@ -236,6 +250,43 @@ class Frame:
             rgb = data[..., :3]
             rgb -= (np.float32(1) - data[..., 3:4]) * bg
         return names, data
+
+
+class FilmMemory:
+    """The memory of a scene's last frame, used again for its next one once nothing holds that frame.
+
+    A renderer keeps its film between renders (Mitsuba 3's film lives in its
+    sensor); ``raycaster.render(scene)`` returns a new :class:`Frame` each
+    call, so the scene's render cache (:func:`raycaster.geometry.scene_cache`)
+    keeps the block the last frame's passes are views of, and hands it out again
+    when no pass, row or view of that frame is left anywhere (the block's
+    reference count is back to its own). Fresh memory would cost the kernel's
+    page faults and zeroing on first touch, about 16 ms per Mpix here
+    (``docs/performance.md``): a tenth of a 1 Mpix render. A frame still held
+    (say, kept for comparison) is never written: the next render then takes
+    fresh memory. Blocks over :attr:`MAX_BYTES` are not kept, so that a large
+    render's memory goes back to the system when its frame goes.
+    """
+
+    #: The largest block kept: 256 MiB, a frame of about 3.9 Mpix (1920 x 1080 is 2.1).
+    MAX_BYTES = 256 * 2**20
+    #: References to a block that only this object holds, counted as ``allocate`` sees them:
+    #: the attribute, the local name, and getrefcount's own argument.
+    _UNHELD = 3
+
+    def __init__(self) -> None:
+        self._block: np.ndarray | None = None
+        self._lock = threading.Lock()
+
+    def allocate(self, height: int, width: int) -> Frame:
+        """A frame of uninitialised passes (``uv`` zeros), as :meth:`Frame.allocate` gives; reused memory if free."""
+        n = height * width * (FRAME_CHANNELS - 2)  # every pass but uv, which stays np.zeros (see Frame.allocate)
+        with self._lock:
+            block = self._block
+            if block is None or block.shape[0] != n or sys.getrefcount(block) > self._UNHELD:
+                block = np.empty(n, np.float32)
+                self._block = block if block.nbytes <= self.MAX_BYTES else None
+            return Frame._from_block(block, height, width)
 
 
 def output_format(path: str | os.PathLike) -> str:

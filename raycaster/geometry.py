@@ -34,6 +34,7 @@ import numpy as np
 from .accel import Accelerator
 from .accel.embreex import box_bounds
 from .errors import SceneError
+from .film import FilmMemory
 from .lights import Light
 from .materials import Material
 from .options import RenderOptions, resolve
@@ -277,6 +278,8 @@ class SceneCache:
         self._top = None  # accel.embree.EmbreeAccelerator
         self._top_key: tuple | None = None
         self.counts: Counter = Counter()
+        #: The last frame's memory, for the next render (:class:`raycaster.film.FilmMemory`).
+        self.film = FilmMemory()
 
     def _tessellate(self, scene: Scene, obj: SceneObject, width: int, height: int) -> tuple[tuple, _Tessellation]:
         skey = shape_key(obj.shape)

@@ -266,46 +266,112 @@ def ray_spans(
 
 
 @inline
-def exact_hit(g, k, ox, oy, oz, dx, dy, dz, vertices, faces, placement, t, u, v, gx, gy, gz):
-    """Triangle ``g`` of object ``k`` met by the ray ``o + t d`` again, in float64: ``t, u, v, Ng``.
+def _corners(g, k, vertices, faces, vertex_normals, placement):
+    """Triangle ``g``'s object-space corners (9), its corner normals in float64 (9), object ``k``'s placement (12)."""
+    a, b, c = faces[g, 0], faces[g, 1], faces[g, 2]
+    v, n, m = vertices, vertex_normals, placement[k]
+    corners = (v[a, 0], v[a, 1], v[a, 2], v[b, 0], v[b, 1], v[b, 2], v[c, 0], v[c, 1], v[c, 2])
+    normals = (
+        np.float64(n[a, 0]), np.float64(n[a, 1]), np.float64(n[a, 2]),
+        np.float64(n[b, 0]), np.float64(n[b, 1]), np.float64(n[b, 2]),
+        np.float64(n[c, 0]), np.float64(n[c, 1]), np.float64(n[c, 2]),
+    )  # fmt: skip
+    place = (
+        m[0, 0], m[0, 1], m[0, 2], m[0, 3], m[1, 0], m[1, 1], m[1, 2], m[1, 3], m[2, 0], m[2, 1], m[2, 2], m[2, 3]
+    )  # fmt: skip
+    return corners, normals, place
+
+
+@inline
+def exact_hit(ox, oy, oz, dx, dy, dz, corners, m, t, u, v, gx, gy, gz):
+    """The hit triangle met by the ray ``o + t d`` again, in float64: ``t, u, v, Ng``.
 
     The numpy body of ``raycaster.integrator._exact_hits``. Embree answers in
     float32, in whatever frame its BVH holds the triangle (the eye's, or the
     shape's own under an instance); this answer depends on neither, so both
     backends shade a hit alike. The triangle's corners are its object-space
-    float64 ``vertices`` placed by ``placement[k]`` (3, 4) into the eye's
+    float64 ``corners`` placed by ``m`` (:func:`_corners`) into the eye's
     frame; Moller-Trumbore then gives ``t``, ``u`` and ``v``, and ``Ng`` is
     ``(p1 - p0) x (p2 - p0)``. Where the ray lies in the triangle's plane, or an
     answer is not finite, Embree's (the arguments) stand.
+
+    Written without branches (each choice a select), so that a loop over a
+    packet's lanes vectorises (:func:`_packet_surface`).
     """
-    a, b, c = faces[g, 0], faces[g, 1], faces[g, 2]
-    p = placement
-    p0x = p[k, 0, 0] * vertices[a, 0] + p[k, 0, 1] * vertices[a, 1] + p[k, 0, 2] * vertices[a, 2] + p[k, 0, 3]
-    p0y = p[k, 1, 0] * vertices[a, 0] + p[k, 1, 1] * vertices[a, 1] + p[k, 1, 2] * vertices[a, 2] + p[k, 1, 3]
-    p0z = p[k, 2, 0] * vertices[a, 0] + p[k, 2, 1] * vertices[a, 1] + p[k, 2, 2] * vertices[a, 2] + p[k, 2, 3]
-    p1x = p[k, 0, 0] * vertices[b, 0] + p[k, 0, 1] * vertices[b, 1] + p[k, 0, 2] * vertices[b, 2] + p[k, 0, 3]
-    p1y = p[k, 1, 0] * vertices[b, 0] + p[k, 1, 1] * vertices[b, 1] + p[k, 1, 2] * vertices[b, 2] + p[k, 1, 3]
-    p1z = p[k, 2, 0] * vertices[b, 0] + p[k, 2, 1] * vertices[b, 1] + p[k, 2, 2] * vertices[b, 2] + p[k, 2, 3]
-    p2x = p[k, 0, 0] * vertices[c, 0] + p[k, 0, 1] * vertices[c, 1] + p[k, 0, 2] * vertices[c, 2] + p[k, 0, 3]
-    p2y = p[k, 1, 0] * vertices[c, 0] + p[k, 1, 1] * vertices[c, 1] + p[k, 1, 2] * vertices[c, 2] + p[k, 1, 3]
-    p2z = p[k, 2, 0] * vertices[c, 0] + p[k, 2, 1] * vertices[c, 1] + p[k, 2, 2] * vertices[c, 2] + p[k, 2, 3]
+    ax, ay, az, bx, by, bz, cx, cy, cz = corners
+    m00, m01, m02, m03, m10, m11, m12, m13, m20, m21, m22, m23 = m
+    p0x = m00 * ax + m01 * ay + m02 * az + m03
+    p0y = m10 * ax + m11 * ay + m12 * az + m13
+    p0z = m20 * ax + m21 * ay + m22 * az + m23
+    p1x = m00 * bx + m01 * by + m02 * bz + m03
+    p1y = m10 * bx + m11 * by + m12 * bz + m13
+    p1z = m20 * bx + m21 * by + m22 * bz + m23
+    p2x = m00 * cx + m01 * cy + m02 * cz + m03
+    p2y = m10 * cx + m11 * cy + m12 * cz + m13
+    p2z = m20 * cx + m21 * cy + m22 * cz + m23
     e1x, e1y, e1z = p1x - p0x, p1y - p0y, p1z - p0z
     e2x, e2y, e2z = p2x - p0x, p2y - p0y, p2z - p0z
     hx, hy, hz = dy * e2z - dz * e2y, dz * e2x - dx * e2z, dx * e2y - dy * e2x
     det = e1x * hx + e1y * hy + e1z * hz
     sx, sy, sz = ox - p0x, oy - p0y, oz - p0z
     qx, qy, qz = sy * e1z - sz * e1y, sz * e1x - sx * e1z, sx * e1y - sy * e1x
-    if det != 0.0:
-        inv = 1.0 / det
-        t2 = (e2x * qx + e2y * qy + e2z * qz) * inv
-        u2 = (sx * hx + sy * hy + sz * hz) * inv
-        v2 = (dx * qx + dy * qy + dz * qz) * inv
-        if math.isfinite(t2) and math.isfinite(u2) and math.isfinite(v2):
-            t, u, v = t2, u2, v2
+    inv = 1.0 / det
+    t2 = (e2x * qx + e2y * qy + e2z * qz) * inv
+    u2 = (sx * hx + sy * hy + sz * hz) * inv
+    v2 = (dx * qx + dy * qy + dz * qz) * inv
+    # |x| < inf is isfinite(x) (False for NaN too), as a compare that vectorises.
+    ok = (det != 0.0) & (abs(t2) < np.inf) & (abs(u2) < np.inf) & (abs(v2) < np.inf)
+    t = t2 if ok else t
+    u = u2 if ok else u
+    v = v2 if ok else v
     nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
-    if math.isfinite(nx) and math.isfinite(ny) and math.isfinite(nz) and (nx != 0.0 or ny != 0.0 or nz != 0.0):
-        gx, gy, gz = nx, ny, nz
+    ok = (abs(nx) < np.inf) & (abs(ny) < np.inf) & (abs(nz) < np.inf) & ((nx != 0.0) | (ny != 0.0) | (nz != 0.0))
+    gx = nx if ok else gx
+    gy = ny if ok else gy
+    gz = nz if ok else gz
     return t, u, v, gx, gy, gz
+
+
+@inline
+def surface_core(ox, oy, oz, dx, dy, dz, t, u, v, gx, gy, gz, corners, normals, m, flat):
+    """The surface record of one hit from its gathered data (:func:`_corners`), without branches.
+
+    ``t, u, v, g``: Embree's answer (float64); ``flat``: the triangle's flag.
+    Returns ``t, point (3), shading normal (3), geometric normal (3), u, v``,
+    both normals turned to face the viewer; the body of :func:`surface_point_uv`
+    but for the refinement onto a quadric.
+    """
+    vx, vy, vz = -dx, -dy, -dz
+    t, u, v, gx, gy, gz = exact_hit(ox, oy, oz, dx, dy, dz, corners, m, t, u, v, gx, gy, gz)
+    # Unit geometric normal; a zero or non-finite one falls back to v.
+    length = math.sqrt(gx * gx + gy * gy + gz * gz)
+    ok = (length > 0.0) & (length < np.inf)
+    inv = 1.0 / length
+    gx = gx * inv if ok else vx
+    gy = gy * inv if ok else vy
+    gz = gz * inv if ok else vz
+    # The interpolated vertex normals at the hit (float32 as stored, in float64).
+    n0x, n0y, n0z, n1x, n1y, n1z, n2x, n2y, n2z = normals
+    w0 = 1.0 - u - v
+    ix = w0 * n0x + u * n1x
+    ix = ix + v * n2x
+    iy = w0 * n0y + u * n1y
+    iy = iy + v * n2y
+    iz = w0 * n0z + u * n1z
+    iz = iz + v * n2z
+    length = math.sqrt(ix * ix + iy * iy + iz * iz)
+    # A zero interpolated normal has no direction: keep the triangle's own.
+    ok = (length > 0.0) & (length < np.inf) & (not flat)
+    inv = 1.0 / length
+    sx = ix * inv if ok else gx
+    sy = iy * inv if ok else gy
+    sz = iz * inv if ok else gz
+    # Two-sided surfaces: turn both normals to face the viewer.
+    f = -1.0 if gx * vx + gy * vy + gz * vz < 0.0 else 1.0
+    px = ox + t * dx
+    py = oy + t * dy
+    pz = oz + t * dz
+    return t, px, py, pz, sx * f, sy * f, sz * f, gx * f, gy * f, gz * f, u, v
 
 
 # -- Curved primitive parts: hits moved onto the true quadric ---------------------------------
@@ -469,45 +535,17 @@ def surface_point_uv(
 ):  # fmt: skip
     """:func:`surface_point` and the hit's barycentric ``u, v`` on ``faces[g]`` (for its texture coordinates)."""
     g = offsets[k] + prim
-    vx, vy, vz = -dx, -dy, -dz
-    t, u, v, gx, gy, gz = exact_hit(g, k, ox, oy, oz, dx, dy, dz, vertices, faces, placement, t, u, v, gx, gy, gz)
-    # Unit geometric normal; a zero or non-finite one falls back to v.
-    length = math.sqrt(gx * gx + gy * gy + gz * gz)
-    if length > 0.0 and math.isfinite(length):
-        inv = 1.0 / length
-        gx, gy, gz = gx * inv, gy * inv, gz * inv
-    else:
-        gx, gy, gz = vx, vy, vz
-    # Interpolate unconditionally and choose afterwards: a branch around the
-    # interpolation made this loop several times slower.
-    # The world vertex normals at the triangle's corners (float32, as stored).
-    n = vertex_normals
-    a, b, c = faces[g, 0], faces[g, 1], faces[g, 2]
-    w0 = 1.0 - u - v
-    ix = w0 * np.float64(n[a, 0]) + u * np.float64(n[b, 0])
-    ix = ix + v * np.float64(n[c, 0])
-    iy = w0 * np.float64(n[a, 1]) + u * np.float64(n[b, 1])
-    iy = iy + v * np.float64(n[c, 1])
-    iz = w0 * np.float64(n[a, 2]) + u * np.float64(n[b, 2])
-    iz = iz + v * np.float64(n[c, 2])
-    length = math.sqrt(ix * ix + iy * iy + iz * iz)
-    # A zero interpolated normal has no direction: keep the triangle's own.
-    if length > 0.0 and math.isfinite(length) and not flat[g]:
-        inv = 1.0 / length
-        sx, sy, sz = ix * inv, iy * inv, iz * inv
-    else:
-        sx, sy, sz = gx, gy, gz
-    # Two-sided surfaces: turn both normals to face the viewer.
-    if gx * vx + gy * vy + gz * vz < 0.0:
-        gx, gy, gz = -gx, -gy, -gz
-        sx, sy, sz = -sx, -sy, -sz
+    corners, normals, m = _corners(g, k, vertices, faces, vertex_normals, placement)
+    t, px, py, pz, sx, sy, sz, gx, gy, gz, u, v = surface_core(
+        ox, oy, oz, dx, dy, dz, t, u, v, gx, gy, gz, corners, normals, m, flat[g]
+    )
     if curved[g]:
         # On a primitive's curved part: the true quadric's hit and normal
         # (the geometric normal stays the triangle's, as in the numpy path).
         t, sx, sy, sz = refine_lane(curve, k, ox, oy, oz, dx, dy, dz, t)
-    px = ox + t * dx
-    py = oy + t * dy
-    pz = oz + t * dz
+        px = ox + t * dx
+        py = oy + t * dy
+        pz = oz + t * dz
     return g, t, px, py, pz, sx, sy, sz, gx, gy, gz, u, v
 
 
@@ -816,6 +854,57 @@ def _miss_pixel(pix, background, color_out, alpha_out, depth_out, normal_out, am
         normal_out[pix, c] = 0.0
 
 
+#: Rows of a packet's lane scratch (:func:`_packet_surface`), 8 lanes each: the inputs of
+#: :func:`surface_core` (ray 6, Embree's t, u, v and Ng 6, corners 9, corner normals 9,
+#: placement 12, flat 1), then its outputs (t, point 3, shading normal 3, geometric normal 3, u, v).
+PACKET_IN, PACKET_OUT = 43, 12
+
+
+@inline
+def _packet_gather(w, j, ray, hit, corners, normals, m, flat):
+    """Lane ``j``'s inputs of :func:`surface_core` into the scratch ``w`` (row ``f``, lane ``j``: ``w[8 f + j]``)."""
+    for f in range(6):
+        w[8 * f + j] = ray[f]
+    for f in range(6):
+        w[8 * (6 + f) + j] = hit[f]
+    for f in range(9):
+        w[8 * (12 + f) + j] = corners[f]
+        w[8 * (21 + f) + j] = normals[f]
+    for f in range(12):
+        w[8 * (30 + f) + j] = m[f]
+    w[8 * 42 + j] = 1.0 if flat else 0.0
+
+
+@inline
+def _packet_surface(w):
+    """:func:`surface_core` on all 8 lanes of the scratch ``w`` (:data:`PACKET_IN` rows in, :data:`PACKET_OUT` out).
+
+    One loop over the lanes with no branch in it (the core is written with
+    selects), which LLVM turns into vector code, four lanes at a time on this
+    machine's AVX2 width: the surface record then costs about a third of what
+    lane by lane did (``docs/performance.md``). The arithmetic is the scalar
+    core's, operation for operation, and no ``fastmath``: the same bits.
+    Lanes without a hit compute on stale inputs; their outputs are not read.
+    """
+    for j in range(8):
+        ox, oy, oz, dx, dy, dz = w[j], w[8 + j], w[16 + j], w[24 + j], w[32 + j], w[40 + j]
+        t, u, v = w[48 + j], w[56 + j], w[64 + j]
+        gx, gy, gz = w[72 + j], w[80 + j], w[88 + j]
+        corners = (
+            w[96 + j], w[104 + j], w[112 + j], w[120 + j], w[128 + j], w[136 + j], w[144 + j], w[152 + j], w[160 + j]
+        )  # fmt: skip
+        normals = (
+            w[168 + j], w[176 + j], w[184 + j], w[192 + j], w[200 + j], w[208 + j], w[216 + j], w[224 + j], w[232 + j]
+        )  # fmt: skip
+        m = (
+            w[240 + j], w[248 + j], w[256 + j], w[264 + j], w[272 + j], w[280 + j],
+            w[288 + j], w[296 + j], w[304 + j], w[312 + j], w[320 + j], w[328 + j],
+        )  # fmt: skip
+        out = surface_core(ox, oy, oz, dx, dy, dz, t, u, v, gx, gy, gz, corners, normals, m, w[336 + j] != 0.0)
+        for f in range(12):
+            w[344 + 8 * f + j] = out[f]
+
+
 @jit
 def render_band_direct(
     scene, perspective, basis, window, near, width, height, offset, row0, row1, first, last,
@@ -831,8 +920,10 @@ def render_band_direct(
     Embree eight neighbours at a time (``rtcIntersect8``,
     :func:`raycaster.accel.capi.intersect8`: coherent primary rays share their
     traversal), each the ray of :func:`centre_rays` (the same arithmetic,
-    rounded to the same float32). Each lane then takes :func:`surface_point`,
-    :func:`shade_lane` and :func:`_write_pixel`, the per-lane functions the
+    rounded to the same float32). The packet's surface record is then
+    :func:`surface_core` on its 8 lanes at once (:func:`_packet_surface`), the
+    curved lanes refined (:func:`refine_lane`), and each lane takes
+    :func:`shade_lane` and :func:`_write_pixel`: the per-lane functions the
     unfused stages loop over, so the image is theirs to the bit, with no arrays
     of rays or hits in between. ``normal_matrices[k]`` turns instance ``k``'s
     object-space ``Ng`` into the world (:func:`exact_hit`'s fallback).
@@ -844,6 +935,7 @@ def render_band_direct(
     buf, valid = capi.aligned_packet8()
     words = buf.view(np.int32)
     rays = np.empty((8, 6), np.float32)
+    scratch = np.zeros(8 * (PACKET_IN + PACKET_OUT))
     acc = np.zeros(9)
     for r in range(row0, row1):
         i = r - row0
@@ -873,6 +965,28 @@ def render_band_direct(
                     np.float32(0.0), np.float32(np.inf),
                 )  # fmt: skip
             capi.intersect8(scene, buf, valid)
+            # Gather each hit lane's triangle, then the surface record of all 8 at once.
+            for j in range(lanes):
+                k = words[8 * capi.INST_ID + j]
+                if words[8 * capi.GEOM_ID + j] < 0 or k < 0:
+                    continue
+                g = offsets[k] + words[8 * capi.PRIM_ID + j]
+                gx, gy, gz = world_normal(
+                    normal_matrices, k,
+                    np.float64(buf[8 * capi.NG_X + j]), np.float64(buf[8 * capi.NG_Y + j]),
+                    np.float64(buf[8 * capi.NG_Z + j]),
+                )  # fmt: skip
+                ray = (
+                    np.float64(rays[j, 0]), np.float64(rays[j, 1]), np.float64(rays[j, 2]),
+                    np.float64(rays[j, 3]), np.float64(rays[j, 4]), np.float64(rays[j, 5]),
+                )  # fmt: skip
+                hit = (
+                    np.float64(buf[8 * capi.TFAR + j]), np.float64(buf[8 * capi.U + j]),
+                    np.float64(buf[8 * capi.V + j]), np.float64(gx), np.float64(gy), np.float64(gz),
+                )  # fmt: skip
+                corners, normals, m = _corners(g, k, vertices, faces, vertex_normals, placement)
+                _packet_gather(scratch, j, ray, hit, corners, normals, m, flat[g])
+            _packet_surface(scratch)
             for j in range(lanes):
                 pix = i * width + base + j
                 k = words[8 * capi.INST_ID + j]
@@ -882,20 +996,17 @@ def render_band_direct(
                         color_out, alpha_out, depth_out, normal_out, ambient_out, diffuse_out, specular_out,
                     )  # fmt: skip
                     continue
-                gx, gy, gz = world_normal(
-                    normal_matrices, k,
-                    np.float64(buf[8 * capi.NG_X + j]), np.float64(buf[8 * capi.NG_Y + j]),
-                    np.float64(buf[8 * capi.NG_Z + j]),
-                )  # fmt: skip
-                gx, gy, gz = np.float64(gx), np.float64(gy), np.float64(gz)
+                g = offsets[k] + words[8 * capi.PRIM_ID + j]
                 ox, oy, oz = np.float64(rays[j, 0]), np.float64(rays[j, 1]), np.float64(rays[j, 2])
                 dx, dy, dz = np.float64(rays[j, 3]), np.float64(rays[j, 4]), np.float64(rays[j, 5])
-                g, _, px, py, pz, sx, sy, sz, gx, gy, gz = surface_point(
-                    k, words[8 * capi.PRIM_ID + j], np.float64(buf[8 * capi.TFAR + j]),
-                    np.float64(buf[8 * capi.U + j]), np.float64(buf[8 * capi.V + j]), gx, gy, gz,
-                    ox, oy, oz, dx, dy, dz, offsets, vertex_normals, flat, vertices, faces, placement,
-                    curved, curve,
-                )  # fmt: skip
+                t, px, py, pz = scratch[344 + j], scratch[352 + j], scratch[360 + j], scratch[368 + j]
+                sx, sy, sz = scratch[376 + j], scratch[384 + j], scratch[392 + j]
+                if curved[g]:
+                    # As surface_point_uv: the quadric's hit and normal.
+                    t, sx, sy, sz = refine_lane(curve, k, ox, oy, oz, dx, dy, dz, t)
+                    px = ox + t * dx
+                    py = oy + t * dy
+                    pz = oz + t * dz
                 ar, ag, ab, dr, dg, db, sr, sg, sb = shade_lane(
                     px, py, pz, sx, sy, sz, -dx, -dy, -dz, material[g],
                     rho_a, rho_d, rho_s, alpha, power, total_ambient, codes, table,

@@ -26,7 +26,7 @@ import numpy as np
 from .diagnostics import ImageStats, render_warnings, warn
 from .errors import SceneError
 from .film import PASS_CHANNELS, Frame
-from .geometry import PreparedScene, prepare
+from .geometry import PreparedScene, prepare, scene_cache
 from .integrator import _context, _render_band
 from .options import RenderOptions, resolve
 from .resources import check_render_memory
@@ -136,7 +136,7 @@ def _render(scene, width, height, samples, threads, options, prepared, progress,
     prepared = prepare(scene, width, height, options=options)
     # Every pixel is written by its band, so the passes need no filling first,
     # but for uv, which only a textured scene writes (a given frame may hold one's).
-    frame = Frame.allocate(height, width) if out is None else out
+    frame = scene_cache(scene).film.allocate(height, width) if out is None else out
     if out is not None and not prepared.textured:
         out.uv[:] = 0.0
     bands = _bands(width, height, samples, options.band_pixels)
