@@ -54,7 +54,7 @@ def band_loop(prep, ctx, bands, frame, clock: dict) -> None:
             origins, directions, prep.offsets, prep.vertex_normals, prep.flat, prep.curved, prep.material,
             prep.rho_a, prep.rho_d, prep.rho_s, prep.alpha, ctx.power, ctx.total_ambient, ctx.codes, ctx.table,
             ctx.offset, ctx.basis[2], prep.scene.image.background, first, last, prep.width,
-            prep.vertices, prep.faces, prep.placement,
+            prep.vertices, prep.faces, prep.placement, ctx.curve,
             out.color, out.alpha, out.depth, out.normal, out.ambient, out.diffuse, out.specular,
         )  # fmt: skip
         done = time.perf_counter()

@@ -905,6 +905,23 @@ def _packet_surface(w):
             w[344 + 8 * f + j] = out[f]
 
 
+@inline
+def _miss_run(p0, p1, background, color_out, alpha_out, depth_out, normal_out, ambient_out, diffuse_out, specular_out):
+    """Pixels ``p0 .. p1 - 1`` written as :func:`_miss_pixel` writes one, a pass at a time."""
+    for pix in range(p0, p1):
+        alpha_out[pix] = 0.0
+    for pix in range(p0, p1):
+        depth_out[pix] = np.inf
+    for out in (normal_out, ambient_out, diffuse_out, specular_out):
+        for pix in range(p0, p1):
+            out[pix, 0], out[pix, 1], out[pix, 2] = 0.0, 0.0, 0.0
+    r = 0.0 + 0.0 + 0.0 + 1.0 * background[0]
+    g = 0.0 + 0.0 + 0.0 + 1.0 * background[1]
+    b = 0.0 + 0.0 + 0.0 + 1.0 * background[2]
+    for pix in range(p0, p1):
+        color_out[pix, 0], color_out[pix, 1], color_out[pix, 2] = r, g, b
+
+
 @jit
 def render_band_direct(
     scene, perspective, basis, window, near, width, height, offset, row0, row1, first, last,
@@ -942,12 +959,16 @@ def render_band_direct(
         c0, c1 = first[i], last[i]
         y = top - (top - bottom) * ((r + 0.5) / height)
         yx, yy, yz = y * bvx, y * bvy, y * bvz
-        for c in range(width):
-            if c < c0 or c >= c1:
-                _miss_pixel(
-                    i * width + c, background,
-                    color_out, alpha_out, depth_out, normal_out, ambient_out, diffuse_out, specular_out,
-                )  # fmt: skip
+        # The culled pixels either side of the span, pass by pass (loops over one
+        # array each, which compile to vector stores), as _miss_pixel writes them.
+        _miss_run(
+            i * width, i * width + min(max(c0, 0), width), background,
+            color_out, alpha_out, depth_out, normal_out, ambient_out, diffuse_out, specular_out,
+        )  # fmt: skip
+        _miss_run(
+            i * width + min(max(c1, c0), width), (i + 1) * width, background,
+            color_out, alpha_out, depth_out, normal_out, ambient_out, diffuse_out, specular_out,
+        )  # fmt: skip
         for base in range(c0, c1, 8):
             lanes = min(8, c1 - base)
             for j in range(8):
