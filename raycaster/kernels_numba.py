@@ -606,12 +606,65 @@ def _power(x, a, power):
 
 
 @inline
+def _toward_light(code, light, px, py, pz):
+    """A light (:func:`_light_row`) seen from ``p``: the unit ``s`` towards it and the attenuation ``f``.
+
+    Written with selects on ``code`` (the same for every lane of a packet), not
+    branches, so that a loop over lanes vectorises; each choice is computed as
+    the branch it replaces would compute it.
+    """
+    lx, ly, lz, ldx, ldy, ldz, kc, kl, kq = light
+    tx, ty, tz = lx - px, ly - py, lz - pz
+    distance = math.sqrt(tx * tx + ty * ty + tz * tz)
+    inv = 1.0 / distance
+    there = distance > 0.0
+    # f = min(1, 1 / (kc + kl d + kq d^2)): 1 wherever the denominator is <= 1.
+    denom = kc + distance * (kl + kq * distance)
+    f = 1.0 / denom if denom > 1.0 else 1.0
+    # A directional light: s is minus its direction, unattenuated.
+    directional = code == DIRECTIONAL
+    sx = -ldx if directional else (tx * inv if there else 0.0)
+    sy = -ldy if directional else (ty * inv if there else 0.0)
+    sz = -ldz if directional else (tz * inv if there else 0.0)
+    return sx, sy, sz, 1.0 if directional else f
+
+
+@inline
+def _light_row(table, j):
+    """What :func:`_toward_light` reads of light ``j``: position, direction, attenuation (9 floats)."""
+    return (
+        table[j, 0], table[j, 1], table[j, 2], table[j, 3], table[j, 4], table[j, 5],
+        table[j, 12], table[j, 13], table[j, 14],
+    )  # fmt: skip
+
+
+@inline
+def _phong(sx, sy, sz, nx, ny, nz, vx, vy, vz):
+    """The lecture's two cosines for one light: ``max(0, s.n)`` and ``max(0, r.v)`` (0 where ``s.n <= 0``)."""
+    n_dot_s = sx * nx + sy * ny + sz * nz
+    # max(x, 0.0) and min(x, 1.0) as Python (and numba) define them, x unless the
+    # other is strictly beyond it (a NaN x stays), written as selects: numba's
+    # builtin max and min kept LLVM from vectorising the packet's light loop.
+    lambert = 0.0 if n_dot_s < 0.0 else n_dot_s
+    # r = 2 (n.s) n - s: the mirror direction of s about n.
+    rx = 2.0 * n_dot_s * nx - sx
+    ry = 2.0 * n_dot_s * ny - sy
+    rz = 2.0 * n_dot_s * nz - sz
+    r_dot_v = rx * vx + ry * vy + rz * vz
+    clipped = 0.0 if r_dot_v < 0.0 else r_dot_v
+    clipped = 1.0 if clipped > 1.0 else clipped
+    phong = clipped if n_dot_s > 0.0 else 0.0
+    return lambert, phong
+
+
+@inline
 def shade_lane(px, py, pz, nx, ny, nz, vx, vy, vz, q, rho_a, rho_d, rho_s, alpha, power, total_ambient, codes, table):
     """:func:`raycaster.shading.phong_model` at one point, for every light, in float64.
 
     ``q`` is the material index; ``power[q]`` is -2 where its ``rho_s`` is zero, else
     how ``phong ** alpha`` is taken (:func:`_power`).
-    Returns the ambient, diffuse and specular RGB (9 floats).
+    Returns the ambient, diffuse and specular RGB (9 floats). :func:`_packet_shade`
+    does the same for the 8 lanes of a packet at once, from the same pieces.
     """
     ar = rho_a[q, 0] * total_ambient[0]
     ag = rho_a[q, 1] * total_ambient[1]
@@ -623,29 +676,9 @@ def shade_lane(px, py, pz, nx, ny, nz, vx, vy, vz, q, rho_a, rho_d, rho_s, alpha
         code = codes[j]
         if code == AMBIENT:
             continue
-        if code == DIRECTIONAL:
-            sx, sy, sz = -table[j, 3], -table[j, 4], -table[j, 5]
-            f = 1.0
-        else:
-            tx, ty, tz = table[j, 0] - px, table[j, 1] - py, table[j, 2] - pz
-            distance = math.sqrt(tx * tx + ty * ty + tz * tz)
-            if distance > 0.0:
-                inv = 1.0 / distance
-                sx, sy, sz = tx * inv, ty * inv, tz * inv
-            else:
-                sx, sy, sz = 0.0, 0.0, 0.0
-            # f = min(1, 1 / (kc + kl d + kq d^2)): 1 wherever the denominator is <= 1.
-            denom = table[j, 12] + distance * (table[j, 13] + table[j, 14] * distance)
-            f = 1.0 / denom if denom > 1.0 else 1.0
+        sx, sy, sz, f = _toward_light(code, _light_row(table, j), px, py, pz)
         spot = _spot(sx, sy, sz, table, j) if code == SPOT else 1.0
-        n_dot_s = sx * nx + sy * ny + sz * nz
-        lambert = max(n_dot_s, 0.0)
-        # r = 2 (n.s) n - s: the mirror direction of s about n.
-        rx = 2.0 * n_dot_s * nx - sx
-        ry = 2.0 * n_dot_s * ny - sy
-        rz = 2.0 * n_dot_s * nz - sz
-        r_dot_v = rx * vx + ry * vy + rz * vz
-        phong = min(max(r_dot_v, 0.0), 1.0) if n_dot_s > 0.0 else 0.0
+        lambert, phong = _phong(sx, sy, sz, nx, ny, nz, vx, vy, vz)
         scale = f * spot
         kd = scale * lambert
         dr += kd * (table[j, 6] * rho_d[q, 0])
@@ -905,6 +938,96 @@ def _packet_surface(w):
             w[344 + 8 * f + j] = out[f]
 
 
+#: Rows of the packet scratch that the shading adds after the surface record's
+#: (:func:`_packet_shade`): ambient, diffuse and specular RGB (9), then its working rows
+#: (each lane's phong, spot times attenuation, phong ** alpha, and the power's base).
+SHADE_ROW, SHADE_ROWS = PACKET_IN + PACKET_OUT, 13
+_A, _D, _S = 8 * SHADE_ROW, 8 * (SHADE_ROW + 3), 8 * (SHADE_ROW + 6)
+_PH, _SC, _RES, _X = 8 * (SHADE_ROW + 9), 8 * (SHADE_ROW + 10), 8 * (SHADE_ROW + 11), 8 * (SHADE_ROW + 12)
+
+
+@inline
+def _packet_light(w, j, code, light, spot_table, light_index, is_spot, idr, idg, idb):
+    """One light's diffuse term at lane ``j`` of the scratch, as :func:`shade_lane` adds it; phong and scale kept."""
+    # The lane's point and normal (surface record, refined) and v = -d.
+    px, py, pz = w[352 + j], w[360 + j], w[368 + j]
+    nx, ny, nz = w[376 + j], w[384 + j], w[392 + j]
+    vx, vy, vz = -w[24 + j], -w[32 + j], -w[40 + j]
+    sx, sy, sz, f = _toward_light(code, light, px, py, pz)
+    spot = _spot(sx, sy, sz, spot_table, light_index) if is_spot else 1.0
+    lambert, phong = _phong(sx, sy, sz, nx, ny, nz, vx, vy, vz)
+    scale = f * spot
+    kd = scale * lambert
+    w[_D + j] += kd * idr
+    w[_D + 8 + j] += kd * idg
+    w[_D + 16 + j] += kd * idb
+    w[_PH + j] = phong
+    w[_SC + j] = scale
+
+
+@inline
+def _packet_shade(w, lanes, q, rho_a, rho_d, rho_s, alpha, power, total_ambient, codes, table):
+    """:func:`shade_lane` on lanes ``0 .. lanes - 1`` of the scratch at once, all of material ``q``.
+
+    The results go to rows ``_A``, ``_D`` and ``_S`` (ambient, diffuse, specular RGB).
+
+    The same pieces in the same order per lane (:func:`_toward_light`,
+    :func:`_phong`, the sums light by light, ``phong ** alpha`` by the same
+    squarings), so the same bits; but each light's loop runs over the lanes,
+    which LLVM vectorises for ambient, point and directional lights (a spot's
+    ``acos`` keeps its loop scalar; a loop of a count known only at run time is
+    not unrolled whole, which would keep LLVM from vectorising it). Lanes
+    without a hit compute on stale inputs; their outputs are not read.
+    """
+    ar = rho_a[q, 0] * total_ambient[0]
+    ag = rho_a[q, 1] * total_ambient[1]
+    ab = rho_a[q, 2] * total_ambient[2]
+    a = alpha[q]
+    pw = power[q]
+    for j in range(lanes):
+        w[_A + j], w[_A + 8 + j], w[_A + 16 + j] = ar, ag, ab
+        w[_D + j], w[_D + 8 + j], w[_D + 16 + j] = 0.0, 0.0, 0.0
+        w[_S + j], w[_S + 8 + j], w[_S + 16 + j] = 0.0, 0.0, 0.0
+    for k in range(codes.shape[0]):
+        code = codes[k]
+        if code == AMBIENT:
+            continue
+        light = _light_row(table, k)
+        idr, idg, idb = table[k, 6] * rho_d[q, 0], table[k, 7] * rho_d[q, 1], table[k, 8] * rho_d[q, 2]
+        if code == SPOT:
+            for j in range(lanes):
+                _packet_light(w, j, code, light, table, k, True, idr, idg, idb)
+        else:
+            for j in range(lanes):
+                _packet_light(w, j, code, light, table, k, False, idr, idg, idb)
+        if pw == -2 or table[k, 18] == 0.0:
+            continue  # no specular term: nothing is added
+        # phong ** alpha for every lane: _power's squarings, the exponent shared.
+        if pw >= 0:
+            for j in range(lanes):
+                w[_RES + j] = 1.0
+                w[_X + j] = w[_PH + j]
+            n = pw
+            while n > 0:
+                if n & 1:
+                    for j in range(lanes):
+                        w[_RES + j] *= w[_X + j]
+                for j in range(lanes):
+                    w[_X + j] *= w[_X + j]
+                n >>= 1
+        else:
+            for j in range(lanes):
+                w[_RES + j] = w[_PH + j] ** a
+        isr, isg, isb = table[k, 9] * rho_s[q, 0], table[k, 10] * rho_s[q, 1], table[k, 11] * rho_s[q, 2]
+        for j in range(lanes):
+            # Added only where there is a highlight, as shade_lane adds it.
+            on = w[_PH + j] > 0.0
+            ks = w[_SC + j] * w[_RES + j]
+            w[_S + j] = w[_S + j] + ks * isr if on else w[_S + j]
+            w[_S + 8 + j] = w[_S + 8 + j] + ks * isg if on else w[_S + 8 + j]
+            w[_S + 16 + j] = w[_S + 16 + j] + ks * isb if on else w[_S + 16 + j]
+
+
 @inline
 def _miss_run(p0, p1, background, color_out, alpha_out, depth_out, normal_out, ambient_out, diffuse_out, specular_out):
     """Pixels ``p0 .. p1 - 1`` written as :func:`_miss_pixel` writes one, a pass at a time."""
@@ -952,7 +1075,7 @@ def render_band_direct(
     buf, valid = capi.aligned_packet8()
     words = buf.view(np.int32)
     rays = np.empty((8, 6), np.float32)
-    scratch = np.zeros(8 * (PACKET_IN + PACKET_OUT))
+    scratch = np.zeros(8 * (PACKET_IN + PACKET_OUT + SHADE_ROWS))
     acc = np.zeros(9)
     for r in range(row0, row1):
         i = r - row0
@@ -1008,6 +1131,42 @@ def render_band_direct(
                 corners, normals, m = _corners(g, k, vertices, faces, vertex_normals, placement)
                 _packet_gather(scratch, j, ray, hit, corners, normals, m, flat[g])
             _packet_surface(scratch)
+            # The curved lanes refined, and whether every hit lane has one material.
+            q0, uniform, any_hit = -1, True, False
+            for j in range(lanes):
+                k = words[8 * capi.INST_ID + j]
+                if words[8 * capi.GEOM_ID + j] < 0 or k < 0:
+                    continue
+                g = offsets[k] + words[8 * capi.PRIM_ID + j]
+                q = material[g]
+                if not any_hit:
+                    q0, any_hit = q, True
+                uniform = uniform and q == q0
+                if curved[g]:
+                    # As surface_point_uv: the quadric's hit and normal.
+                    ox, oy, oz = np.float64(rays[j, 0]), np.float64(rays[j, 1]), np.float64(rays[j, 2])
+                    dx, dy, dz = np.float64(rays[j, 3]), np.float64(rays[j, 4]), np.float64(rays[j, 5])
+                    t, sx, sy, sz = refine_lane(curve, k, ox, oy, oz, dx, dy, dz, scratch[344 + j])
+                    scratch[344 + j] = t
+                    scratch[352 + j], scratch[360 + j], scratch[368 + j] = ox + t * dx, oy + t * dy, oz + t * dz
+                    scratch[376 + j], scratch[384 + j], scratch[392 + j] = sx, sy, sz
+            if any_hit and uniform:
+                _packet_shade(scratch, lanes, q0, rho_a, rho_d, rho_s, alpha, power, total_ambient, codes, table)
+            elif any_hit:
+                for j in range(lanes):
+                    k = words[8 * capi.INST_ID + j]
+                    if words[8 * capi.GEOM_ID + j] < 0 or k < 0:
+                        continue
+                    g = offsets[k] + words[8 * capi.PRIM_ID + j]
+                    ar, ag, ab, dr, dg, db, sr, sg, sb = shade_lane(
+                        scratch[352 + j], scratch[360 + j], scratch[368 + j],
+                        scratch[376 + j], scratch[384 + j], scratch[392 + j],
+                        -scratch[24 + j], -scratch[32 + j], -scratch[40 + j], material[g],
+                        rho_a, rho_d, rho_s, alpha, power, total_ambient, codes, table,
+                    )  # fmt: skip
+                    scratch[_A + j], scratch[_A + 8 + j], scratch[_A + 16 + j] = ar, ag, ab
+                    scratch[_D + j], scratch[_D + 8 + j], scratch[_D + 16 + j] = dr, dg, db
+                    scratch[_S + j], scratch[_S + 8 + j], scratch[_S + 16 + j] = sr, sg, sb
             for j in range(lanes):
                 pix = i * width + base + j
                 k = words[8 * capi.INST_ID + j]
@@ -1017,28 +1176,18 @@ def render_band_direct(
                         color_out, alpha_out, depth_out, normal_out, ambient_out, diffuse_out, specular_out,
                     )  # fmt: skip
                     continue
-                g = offsets[k] + words[8 * capi.PRIM_ID + j]
-                ox, oy, oz = np.float64(rays[j, 0]), np.float64(rays[j, 1]), np.float64(rays[j, 2])
-                dx, dy, dz = np.float64(rays[j, 3]), np.float64(rays[j, 4]), np.float64(rays[j, 5])
-                t, px, py, pz = scratch[344 + j], scratch[352 + j], scratch[360 + j], scratch[368 + j]
-                sx, sy, sz = scratch[376 + j], scratch[384 + j], scratch[392 + j]
-                if curved[g]:
-                    # As surface_point_uv: the quadric's hit and normal.
-                    t, sx, sy, sz = refine_lane(curve, k, ox, oy, oz, dx, dy, dz, t)
-                    px = ox + t * dx
-                    py = oy + t * dy
-                    pz = oz + t * dz
-                ar, ag, ab, dr, dg, db, sr, sg, sb = shade_lane(
-                    px, py, pz, sx, sy, sz, -dx, -dy, -dz, material[g],
-                    rho_a, rho_d, rho_s, alpha, power, total_ambient, codes, table,
-                )  # fmt: skip
-                acc[0], acc[1], acc[2], acc[3], acc[4], acc[5] = ar, ag, ab, dr, dg, db
-                acc[6], acc[7], acc[8] = sr, sg, sb
+                for c in range(3):
+                    acc[c], acc[3 + c], acc[6 + c] = (
+                        scratch[_A + 8 * c + j],
+                        scratch[_D + 8 * c + j],
+                        scratch[_S + 8 * c + j],
+                    )
+                px, py, pz = scratch[352 + j], scratch[360 + j], scratch[368 + j]
                 depth = (offset[0] - px) * w[0] + (offset[1] - py) * w[1] + (offset[2] - pz) * w[2]
                 # min from inf, as film's running minimum gives it (a NaN depth stays inf there too).
                 _write_pixel(
-                    pix, 1, 1, acc, sx, sy, sz, min(np.inf, depth), background,
-                    color_out, alpha_out, depth_out, normal_out, ambient_out, diffuse_out, specular_out,
+                    pix, 1, 1, acc, scratch[376 + j], scratch[384 + j], scratch[392 + j], min(np.inf, depth),
+                    background, color_out, alpha_out, depth_out, normal_out, ambient_out, diffuse_out, specular_out,
                 )  # fmt: skip
 
 
