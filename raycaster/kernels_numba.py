@@ -1028,6 +1028,52 @@ def _packet_shade(w, lanes, q, rho_a, rho_d, rho_s, alpha, power, total_ambient,
             w[_S + 16 + j] = w[_S + 16 + j] + ks * isb if on else w[_S + 16 + j]
 
 
+#: Rows the film adds after the shading's (:func:`_packet_film`): the hit flag, then
+#: each lane's pixel as :func:`_write_pixel` writes it (colour 3, coverage, depth, normal 3).
+FILM_ROW, FILM_ROWS = SHADE_ROW + SHADE_ROWS, 9
+_HIT, _COL, _ALP, _DEP, _NRM = (
+    8 * FILM_ROW,
+    8 * (FILM_ROW + 1),
+    8 * (FILM_ROW + 4),
+    8 * (FILM_ROW + 5),
+    8 * (FILM_ROW + 6),
+)
+
+
+@inline
+def _packet_film(w, lanes, eye, view_w, background):
+    """:func:`_write_pixel` (one sample) for lanes ``0 .. lanes - 1`` of the scratch, into its film rows.
+
+    A lane without a hit (row ``_HIT`` 0) is written as :func:`_miss_pixel`
+    writes one: its terms and normal taken as 0, which the same formulas turn
+    into the miss's values. One loop over the lanes with selects, vectorised;
+    the caller copies the rows into the passes.
+    """
+    for j in range(lanes):
+        hit = w[_HIT + j] != 0.0
+        coverage = 1.0 if hit else 0.0
+        w[_ALP + j] = coverage
+        for c in range(3):
+            amb = w[_A + 8 * c + j] if hit else 0.0
+            dif = w[_D + 8 * c + j] if hit else 0.0
+            spe = w[_S + 8 * c + j] if hit else 0.0
+            w[_A + 8 * c + j], w[_D + 8 * c + j], w[_S + 8 * c + j] = amb, dif, spe
+            w[_COL + 8 * c + j] = amb + dif + spe + (1.0 - coverage) * background[c]
+        px, py, pz = w[352 + j], w[360 + j], w[368 + j]
+        depth = (eye[0] - px) * view_w[0] + (eye[1] - py) * view_w[1] + (eye[2] - pz) * view_w[2]
+        # min(inf, depth) as Python defines it (a NaN depth gives inf), inf on a miss.
+        w[_DEP + j] = (depth if depth < np.inf else np.inf) if hit else np.inf
+        nx = w[376 + j] if hit else 0.0
+        ny = w[384 + j] if hit else 0.0
+        nz = w[392 + j] if hit else 0.0
+        length = math.sqrt(nx * nx + ny * ny + nz * nz)
+        ok = (length > 0.0) & (length < np.inf)
+        inv = 1.0 / length
+        w[_NRM + j] = nx * inv if ok else 0.0
+        w[_NRM + 8 + j] = ny * inv if ok else 0.0
+        w[_NRM + 16 + j] = nz * inv if ok else 0.0
+
+
 @inline
 def _miss_run(p0, p1, background, color_out, alpha_out, depth_out, normal_out, ambient_out, diffuse_out, specular_out):
     """Pixels ``p0 .. p1 - 1`` written as :func:`_miss_pixel` writes one, a pass at a time."""
@@ -1060,12 +1106,15 @@ def render_band_direct(
     Embree eight neighbours at a time (``rtcIntersect8``,
     :func:`raycaster.accel.capi.intersect8`: coherent primary rays share their
     traversal), each the ray of :func:`centre_rays` (the same arithmetic,
-    rounded to the same float32). The packet's surface record is then
-    :func:`surface_core` on its 8 lanes at once (:func:`_packet_surface`), the
-    curved lanes refined (:func:`refine_lane`), and each lane takes
-    :func:`shade_lane` and :func:`_write_pixel`: the per-lane functions the
-    unfused stages loop over, so the image is theirs to the bit, with no arrays
-    of rays or hits in between. ``normal_matrices[k]`` turns instance ``k``'s
+    rounded to the same float32). The packet is then worked on a stage at a
+    time over its lanes, in a scratch of rows of 8 (so that LLVM vectorises
+    each stage's loop): the surface record (:func:`_packet_surface`), the
+    curved lanes refined (:func:`refine_lane`), the shading
+    (:func:`_packet_shade`, or :func:`shade_lane` lane by lane when the
+    materials differ) and the pixels (:func:`_packet_film`), copied into the
+    passes. The per-lane maths is that of the unfused stages, operation for
+    operation, so the image is theirs to the bit, with no arrays of rays or
+    hits in between. ``normal_matrices[k]`` turns instance ``k``'s
     object-space ``Ng`` into the world (:func:`exact_hit`'s fallback).
     """
     top, bottom = window[3], window[2]
@@ -1075,8 +1124,7 @@ def render_band_direct(
     buf, valid = capi.aligned_packet8()
     words = buf.view(np.int32)
     rays = np.empty((8, 6), np.float32)
-    scratch = np.zeros(8 * (PACKET_IN + PACKET_OUT + SHADE_ROWS))
-    acc = np.zeros(9)
+    scratch = np.zeros(8 * (PACKET_IN + PACKET_OUT + SHADE_ROWS + FILM_ROWS))
     for r in range(row0, row1):
         i = r - row0
         c0, c1 = first[i], last[i]
@@ -1135,7 +1183,9 @@ def render_band_direct(
             q0, uniform, any_hit = -1, True, False
             for j in range(lanes):
                 k = words[8 * capi.INST_ID + j]
-                if words[8 * capi.GEOM_ID + j] < 0 or k < 0:
+                hit = words[8 * capi.GEOM_ID + j] >= 0 and k >= 0
+                scratch[_HIT + j] = 1.0 if hit else 0.0
+                if not hit:
                     continue
                 g = offsets[k] + words[8 * capi.PRIM_ID + j]
                 q = material[g]
@@ -1167,28 +1217,19 @@ def render_band_direct(
                     scratch[_A + j], scratch[_A + 8 + j], scratch[_A + 16 + j] = ar, ag, ab
                     scratch[_D + j], scratch[_D + 8 + j], scratch[_D + 16 + j] = dr, dg, db
                     scratch[_S + j], scratch[_S + 8 + j], scratch[_S + 16 + j] = sr, sg, sb
+            _packet_film(scratch, lanes, offset, w, background)
+            pix0 = i * width + base
             for j in range(lanes):
-                pix = i * width + base + j
-                k = words[8 * capi.INST_ID + j]
-                if words[8 * capi.GEOM_ID + j] < 0 or k < 0:
-                    _miss_pixel(
-                        pix, background,
-                        color_out, alpha_out, depth_out, normal_out, ambient_out, diffuse_out, specular_out,
-                    )  # fmt: skip
-                    continue
+                alpha_out[pix0 + j] = scratch[_ALP + j]
+            for j in range(lanes):
+                depth_out[pix0 + j] = scratch[_DEP + j]
+            for j in range(lanes):
                 for c in range(3):
-                    acc[c], acc[3 + c], acc[6 + c] = (
-                        scratch[_A + 8 * c + j],
-                        scratch[_D + 8 * c + j],
-                        scratch[_S + 8 * c + j],
-                    )
-                px, py, pz = scratch[352 + j], scratch[360 + j], scratch[368 + j]
-                depth = (offset[0] - px) * w[0] + (offset[1] - py) * w[1] + (offset[2] - pz) * w[2]
-                # min from inf, as film's running minimum gives it (a NaN depth stays inf there too).
-                _write_pixel(
-                    pix, 1, 1, acc, scratch[376 + j], scratch[384 + j], scratch[392 + j], min(np.inf, depth),
-                    background, color_out, alpha_out, depth_out, normal_out, ambient_out, diffuse_out, specular_out,
-                )  # fmt: skip
+                    color_out[pix0 + j, c] = scratch[_COL + 8 * c + j]
+                    normal_out[pix0 + j, c] = scratch[_NRM + 8 * c + j]
+                    ambient_out[pix0 + j, c] = scratch[_A + 8 * c + j]
+                    diffuse_out[pix0 + j, c] = scratch[_D + 8 * c + j]
+                    specular_out[pix0 + j, c] = scratch[_S + 8 * c + j]
 
 
 # -- Texture maps ----------------------------------------------------------------------------
