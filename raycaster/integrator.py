@@ -597,7 +597,8 @@ def _render_band(
             prep.vertices, prep.faces, prep.placement, prep.curved, ctx.curve,
             prep.rho_a, prep.rho_d, prep.rho_s, prep.alpha, ctx.power, ctx.total_ambient, ctx.codes, ctx.table,
             ctx.basis[2], prep.scene.image.background,
-            out.color, out.alpha, out.depth, out.normal, out.ambient, out.diffuse, out.specular,
+            out.color.reshape(-1), out.alpha, out.depth, out.normal.reshape(-1), out.ambient.reshape(-1),
+            out.diffuse.reshape(-1), out.specular.reshape(-1),
         )  # fmt: skip
         return  # an untextured scene (the only kind this path sees): its uv pass stays 0
     origins, directions, first, last = _band_rays(prep, row0, row1, samples, seed, ctx)

@@ -1076,19 +1076,29 @@ def _packet_film(w, lanes, eye, view_w, background):
 
 @inline
 def _miss_run(p0, p1, background, color_out, alpha_out, depth_out, normal_out, ambient_out, diffuse_out, specular_out):
-    """Pixels ``p0 .. p1 - 1`` written as :func:`_miss_pixel` writes one, a pass at a time."""
-    for pix in range(p0, p1):
-        alpha_out[pix] = 0.0
-    for pix in range(p0, p1):
-        depth_out[pix] = np.inf
-    for out in (normal_out, ambient_out, diffuse_out, specular_out):
-        for pix in range(p0, p1):
-            out[pix, 0], out[pix, 1], out[pix, 2] = 0.0, 0.0, 0.0
+    """Pixels ``p0 .. p1 - 1`` written as :func:`_miss_pixel` writes one, a pass at a time (flat passes)."""
+    if p1 <= p0:
+        return
+    alpha_out[p0:p1] = 0.0
+    depth_out[p0:p1] = np.inf
+    normal_out[3 * p0 : 3 * p1] = 0.0
+    ambient_out[3 * p0 : 3 * p1] = 0.0
+    diffuse_out[3 * p0 : 3 * p1] = 0.0
+    specular_out[3 * p0 : 3 * p1] = 0.0
     r = 0.0 + 0.0 + 0.0 + 1.0 * background[0]
     g = 0.0 + 0.0 + 0.0 + 1.0 * background[1]
     b = 0.0 + 0.0 + 0.0 + 1.0 * background[2]
     for pix in range(p0, p1):
-        color_out[pix, 0], color_out[pix, 1], color_out[pix, 2] = r, g, b
+        color_out[3 * pix], color_out[3 * pix + 1], color_out[3 * pix + 2] = r, g, b
+
+
+@inline
+def _copy_rgb(w, row, out, pix0, lanes):
+    """Scratch rows ``row``, ``row + 8``, ``row + 16`` of lanes ``0 .. lanes - 1`` into a flat RGB pass at ``pix0``."""
+    for j in range(lanes):
+        out[3 * (pix0 + j)] = w[row + j]
+        out[3 * (pix0 + j) + 1] = w[row + 8 + j]
+        out[3 * (pix0 + j) + 2] = w[row + 16 + j]
 
 
 @jit
@@ -1115,7 +1125,9 @@ def render_band_direct(
     passes. The per-lane maths is that of the unfused stages, operation for
     operation, so the image is theirs to the bit, with no arrays of rays or
     hits in between. ``normal_matrices[k]`` turns instance ``k``'s
-    object-space ``Ng`` into the world (:func:`exact_hit`'s fallback).
+    object-space ``Ng`` into the world (:func:`exact_hit`'s fallback). The
+    passes are flat: ``color_out`` and the other RGB passes (3 N,), ``alpha_out``
+    and ``depth_out`` (N,), for the band's N pixels (flat, their stores vectorise).
     """
     top, bottom = window[3], window[2]
     xs = _centre_xs(window, width)
@@ -1223,13 +1235,12 @@ def render_band_direct(
                 alpha_out[pix0 + j] = scratch[_ALP + j]
             for j in range(lanes):
                 depth_out[pix0 + j] = scratch[_DEP + j]
-            for j in range(lanes):
-                for c in range(3):
-                    color_out[pix0 + j, c] = scratch[_COL + 8 * c + j]
-                    normal_out[pix0 + j, c] = scratch[_NRM + 8 * c + j]
-                    ambient_out[pix0 + j, c] = scratch[_A + 8 * c + j]
-                    diffuse_out[pix0 + j, c] = scratch[_D + 8 * c + j]
-                    specular_out[pix0 + j, c] = scratch[_S + 8 * c + j]
+            # One loop per pass, each a stride-3 interleave of three scratch rows.
+            _copy_rgb(scratch, _COL, color_out, pix0, lanes)
+            _copy_rgb(scratch, _NRM, normal_out, pix0, lanes)
+            _copy_rgb(scratch, _A, ambient_out, pix0, lanes)
+            _copy_rgb(scratch, _D, diffuse_out, pix0, lanes)
+            _copy_rgb(scratch, _S, specular_out, pix0, lanes)
 
 
 # -- Texture maps ----------------------------------------------------------------------------
