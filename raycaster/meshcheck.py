@@ -34,8 +34,11 @@ _PLY_TYPES = {
 }  # fmt: skip
 
 
-def check_mesh_file(path: Path, where: str) -> None:
+def check_mesh_file(path: Path, where: str) -> bytes | None:
     """Raise :class:`SceneError` naming ``where`` and ``path`` if the file cannot be a valid mesh.
+
+    Returns the bytes it checked (None for a format it has no checks for), so
+    that a reader need not read the file again (:func:`read_plain_ply`).
 
     Parameters
     ----------
@@ -58,7 +61,7 @@ def check_mesh_file(path: Path, where: str) -> None:
         raise SceneError(f"{label}: is not a regular file")
     check = {".obj": _check_obj, ".ply": _check_ply, ".off": _check_off, ".stl": _check_stl}.get(path.suffix.lower())
     if check is None:
-        return
+        return None
     try:
         data = path.read_bytes()
     except OSError as exc:
@@ -72,6 +75,7 @@ def check_mesh_file(path: Path, where: str) -> None:
 
     # Before trimesh expands it: the file's own counts, priced like a glTF accessor's.
     check_geometry_memory(triangle_estimate(path.suffix.lower(), data), label)
+    return data
 
 
 def triangle_estimate(suffix: str, data: bytes) -> int:
@@ -197,7 +201,8 @@ def _check_ply(data: bytes) -> str:
     fmt, elements, body = header
     if fmt == "ascii":
         return _check_ply_ascii(data[body:], elements)
-    return _check_ply_binary(data[body:], elements, "<" if fmt == "binary_little_endian" else ">")
+    # A view, not a slice: a copy of a scan's body was 100 MB of fresh memory.
+    return _check_ply_binary(memoryview(data)[body:], elements, "<" if fmt == "binary_little_endian" else ">")
 
 
 def _check_ply_ascii(body: bytes, elements) -> str:
@@ -228,7 +233,7 @@ def _check_ply_ascii(body: bytes, elements) -> str:
     return ""
 
 
-def _check_ply_binary(body: bytes, elements, order: str) -> str:
+def _check_ply_binary(body: bytes | memoryview, elements, order: str) -> str:
     offset = 0
     for name, count, props in elements:
         if not any(isinstance(kind, tuple) for _, kind in props):
@@ -243,7 +248,7 @@ def _check_ply_binary(body: bytes, elements, order: str) -> str:
                 f"the header declares {_declared(elements)}, but then a face has {fewest} vertices: "
                 "the header's counts are wrong, or the file is damaged"
             )
-    if offset > len(body) or (offset < len(body) and body[offset:].strip(b"\r\n\x00 ")):
+    if offset > len(body) or (offset < len(body) and bytes(body[offset:]).strip(b"\r\n\x00 ")):
         return (
             f"the header declares {_declared(elements)}, which do not fit the {len(body)} bytes of data "
             "after it: the file is truncated, or the header's counts are wrong"
@@ -251,7 +256,9 @@ def _check_ply_binary(body: bytes, elements, order: str) -> str:
     return ""
 
 
-def _walk_list(body: bytes, offset: int, count: int, count_type: str, item_type: str, order: str) -> tuple[int, int]:
+def _walk_list(
+    body: bytes | memoryview, offset: int, count: int, count_type: str, item_type: str, order: str
+) -> tuple[int, int]:
     """After ``count`` rows of one list property: the end offset (past the data if short) and the shortest row.
 
     Rows of one length (all triangles, say) are checked at once; mixed ones are
@@ -337,3 +344,61 @@ def _check_stl(data: bytes) -> str:
         f"not an STL file, or a truncated binary STL: its header declares {n} triangles "
         f"({84 + 50 * n} bytes), but the file has {len(data)} bytes"
     )
+
+
+#: Names trimesh's PLY reader takes a face's vertex indices from.
+_PLY_INDEX_NAMES = ("vertex_indices", "vertex_index")
+
+
+def read_plain_ply(data: bytes) -> tuple[np.ndarray, np.ndarray] | None:
+    """A binary PLY of positions and triangles only, read with numpy: ``(vertices, faces)``, or None.
+
+    What ``trimesh.load(..., process=False)`` gives for such a file (its
+    reader column-stacks ``x, y, z`` and takes the face list as it is), without
+    importing trimesh: its import pulls in ``scipy.spatial`` and others, about
+    0.45 s of a process, and its parse of a 5 M-triangle scan another 0.3 s
+    (``docs/performance.md``, "Big meshes"). Only the plainest layout is read
+    here, the one scanners and exporters write without normals, colours or
+    texture coordinates: a binary header with one ``vertex`` element of exactly
+    the scalar properties ``x``, ``y``, ``z``, then one ``face`` element of one
+    list property ``vertex_indices`` (or ``vertex_index``) whose rows all hold
+    3 indices. Anything else (ASCII, other elements or properties, polygons, no
+    faces) is None, and trimesh reads the file. Call it on bytes that
+    :func:`check_mesh_file` has passed: the counts fit the data.
+
+    Returns
+    -------
+    vertices : (V, 3) float64
+    faces : (F, 3) int64
+        Indices as the file holds them (the loader checks their range).
+    """
+    header = _ply_header(data)
+    if isinstance(header, str):
+        return None
+    fmt, elements, body = header
+    if fmt == "ascii" or [name for name, _, _ in elements] != ["vertex", "face"]:
+        return None
+    (_, n_vertices, vertex_props), (_, n_faces, face_props) = elements
+    if sorted(name for name, _ in vertex_props) != ["x", "y", "z"] or any(
+        isinstance(kind, tuple) for _, kind in vertex_props
+    ):
+        return None
+    if len(face_props) != 1 or face_props[0][0] not in _PLY_INDEX_NAMES or not isinstance(face_props[0][1], tuple):
+        return None
+    if n_vertices == 0 or n_faces == 0:
+        return None  # trimesh's answer to an empty mesh (and the loader's message) is the reference
+    order = "<" if fmt == "binary_little_endian" else ">"
+    vertex = np.dtype([(name, np.dtype(kind).newbyteorder(order)) for name, kind in vertex_props])
+    count_type, item_type = (np.dtype(kind).newbyteorder(order) for kind in face_props[0][1])
+    face = np.dtype([("n", count_type), ("i", item_type, (3,))])
+    end = body + vertex.itemsize * n_vertices
+    if end + face.itemsize * n_faces > len(data):
+        return None  # not all rows hold 3 indices (check_mesh_file found the data fits its counts)
+    rows = np.frombuffer(data, vertex, n_vertices, body)
+    faces = np.frombuffer(data, face, n_faces, end)
+    if not (faces["n"] == 3).all():
+        return None
+    vertices = np.empty((n_vertices, 3))
+    for k, name in enumerate("xyz"):
+        vertices[:, k] = rows[name]
+    return vertices, faces["i"].astype(np.int64)

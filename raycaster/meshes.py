@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import SceneError
-from .meshcheck import check_mesh_file
+from .meshcheck import check_mesh_file, read_plain_ply
 from .shapes import TriangleSet
 from .transform import transform_normals, transform_points
 from .triangles import _checked_triangles, assemble_triangles, orient_to_normals, smooth_normals_of_parts
@@ -85,14 +85,21 @@ def _ascii_stl_renamed(path: Path, where: str) -> bytes | None:
     return re.sub(rb"(?im)^([ \t]*solid)(?=[ \t\r\n]|$)[^\n]*", lambda m: m.group(1) + b" s%d" % next(number), data)
 
 
-def _geometry_parts(path: Path, where: str):
+def _geometry_parts(path: Path, where: str, plain: tuple | None = None):
     """Yield ``(vertices, faces, normals, material, uv)`` per geometry, in world space of the file.
 
     ``normals`` and ``material`` are None where the file has none.
 
     ``uv``: (V, 2) texture coordinates per vertex, where the file has them
     (trimesh splits an OBJ's vertices at texture seams, one per ``v/vt`` pair).
+
+    ``plain``: ``(vertices, faces)`` of a plain binary PLY (positions and
+    triangles only), read already with numpy (:func:`~raycaster.meshcheck.read_plain_ply`),
+    the same arrays trimesh gives; then trimesh is not imported.
     """
+    if plain is not None:
+        yield plain[0], plain[1], None, None, None
+        return
     import trimesh
 
     from .textures import TextureCache
@@ -183,7 +190,10 @@ def load_mesh(path: Path, *, normals: str = "auto", where: str = "mesh") -> Tria
 
 def _load_mesh(path: Path, normals: str, where: str) -> TriangleSet:
     label = f"{where}: {path}"
-    check_mesh_file(path, where)  # counts, indices, truncation: before trimesh guesses
+    data = check_mesh_file(path, where)  # counts, indices, truncation: before trimesh guesses
+    # The bytes just checked, parsed by numpy instead of trimesh if the PLY is plain.
+    plain = read_plain_ply(data) if data is not None and path.suffix.lower() == ".ply" else None
+    del data
     if not path.is_file():
         raise SceneError(f"{where}: mesh file {path} does not exist")
     if path.suffix.lower() not in MESH_SUFFIXES:
@@ -195,7 +205,7 @@ def _load_mesh(path: Path, normals: str, where: str) -> TriangleSet:
 
         return load_gltf_mesh(path, normals=normals, where=where)
     parts, grouped = [], []
-    for vertices, faces, file_normals, material, uv in _geometry_parts(path, where):
+    for vertices, faces, file_normals, material, uv in _geometry_parts(path, where, plain):
         keep, ids = _checked_triangles(vertices, faces, label)
         grouped.append(ids)
         if not keep.all():  # a clean file keeps every face: no 0.1-0.5 s copy of 5 M of them
