@@ -41,7 +41,7 @@ from .scene import Scene, SceneObject, object_tolerance
 from .shapes import CURVED, Mesh, Shape, TriangleSet
 from .textures import FILTER_CHOICES, has_maps
 from .transform import transform_normals, transform_points
-from .triangles import _corner_uv
+from .triangles import LoadingTriangleSet, _corner_uv
 
 
 @dataclass
@@ -151,6 +151,13 @@ def shape_key(shape: Shape) -> tuple:
         tris = shape.triangles
         if tris is None:
             return ("mesh", id(shape), None)
+        token = tris.cache_token() if isinstance(tris, LoadingTriangleSet) else None
+        if token is not None:
+            # Still computing its normals, or holding what it computed: keyed without waiting for them.
+            others = (tris.part, tris.face_material, tris.uv)
+            for a in others:
+                _freeze(a)
+            return ("mesh", id(shape), id(tris), token, *(id(a) for a in others), bool(tris.flat))
         arrays = (tris.vertices, tris.faces, tris.normals, tris.part, tris.face_material, tris.uv)
         for a in arrays:
             _freeze(a)
@@ -194,6 +201,7 @@ def fits_float32(tris: TriangleSet) -> bool:
     ``auto`` then takes the embreex backend, whose BVH is in the eye's frame and
     keeps what is near the eye precise.
     """
+    tris = tris.positions()  # the same triangles (a mesh computing its normals: without waiting)
     v = tris.vertices
     if len(v) == 0 or len(tris.faces) == 0:
         return True
@@ -324,6 +332,10 @@ class SceneCache:
         placed = tuple((tk, obj.transform.tobytes()) for tk, obj in zip(tess_keys, scene.objects, strict=True))
         tables = (tuple(scene.materials), tuple((o.normals, o.material, o.uses_exact_surface) for o in scene.objects))
         key = (placed, tables)
+        # The embree backend's BVHs first: they need only the triangles' positions,
+        # so that a mesh's normals, still being computed (triangles.LoadingTriangleSet),
+        # finish while they build; the per-triangle arrays below wait for them.
+        placed_accel = None if flattened else self._place(scene, tess_keys, tris_list, origin, options)
         geom = self._geometry
         if geom is None or geom.key != key:
             old = geom
@@ -337,7 +349,7 @@ class SceneCache:
                 geom.accel = _build_accel(scene, geom, origin, options)
                 geom.accel_key = accel_key
         else:
-            geom.accel = self._place(scene, tess_keys, tris_list, origin, options)
+            geom.accel = placed_accel
             geom.accel_key = ("embree",)
         self._geometry = geom
 
@@ -384,6 +396,10 @@ class SceneCache:
 
         shapes, live = [], set()
         for tk, tris in zip(tess_keys, tris_list, strict=True):
+            # Where the triangles are is all a BVH needs: a mesh still computing
+            # its normals gives it the vertices before the split (the same
+            # triangles, in the same order), and the normals finish meanwhile.
+            tris = tris.positions()
             quality = embree.build_quality(options.build_quality, int(tris.faces.shape[0]))
             skey = (tk, options.robust, quality)
             live.add(skey)

@@ -16,7 +16,13 @@ from .errors import SceneError
 from .meshcheck import check_mesh_file, read_plain_ply
 from .shapes import TriangleSet
 from .transform import transform_normals, transform_points
-from .triangles import _checked_triangles, assemble_triangles, orient_to_normals, smooth_normals_of_parts
+from .triangles import (
+    _checked_triangles,
+    assemble_triangles,
+    loading_triangles,
+    orient_to_normals,
+    smooth_normals_of_parts,
+)
 
 _EYE = np.eye(4)
 
@@ -222,6 +228,10 @@ def _load_mesh(path: Path, normals: str, where: str) -> TriangleSet:
             n = None  # computed below, over every such part at once
         parts.append((vertices, faces, n, material, corner_uv))
     computed = [i for i, part in enumerate(parts) if part[2] is None]
+    if computed and len(computed) == len(parts) and _in_background(parts):
+        if sum(part[1].shape[0] for part in parts) == 0:
+            raise SceneError(f"{where}: mesh file {path} has no triangles")
+        return loading_triangles(parts, grouped)
     smoothed = (
         smooth_normals_of_parts([parts[i][:2] for i in computed], positions=[grouped[i] for i in computed])
         if computed
@@ -232,6 +242,32 @@ def _load_mesh(path: Path, normals: str, where: str) -> TriangleSet:
     if sum(part[1].shape[0] for part in parts) == 0:
         raise SceneError(f"{where}: mesh file {path} has no triangles")
     return assemble_triangles(parts, flat=normals == "flat")
+
+
+#: From this many triangles up, a mesh's smooth normals are computed on a worker
+#: thread while the renderer builds its BVH (:class:`~raycaster.triangles.LoadingTriangleSet`);
+#: below it they take under 0.05 s, and the load waits for them.
+BACKGROUND_NORMALS_FROM = 200_000
+
+
+def _in_background(parts: list) -> bool:
+    """Whether the smooth normals of ``parts`` may be left to the worker thread.
+
+    Only on the compiled path (the wait is then short, and numba's kernels let
+    go of the GIL), for a large mesh, and when every vertex is used by a face:
+    then the vertices before the split have the box of those after it, which
+    the BVH and the bounds read meanwhile (:meth:`~raycaster.shapes.TriangleSet.positions`).
+    """
+    from . import kernels
+
+    if sum(part[1].shape[0] for part in parts) < BACKGROUND_NORMALS_FROM or kernels.get() is None:
+        return False
+    for vertices, faces, *_ in parts:
+        used = np.zeros(vertices.shape[0], bool)
+        used[faces] = True
+        if not used.all():
+            return False
+    return True
 
 
 def referenced_files(path: Path):

@@ -70,6 +70,16 @@ class TriangleSet:
     def triangle_count(self) -> int:
         return int(self.faces.shape[0])
 
+    def positions(self) -> TriangleSet:
+        """The same triangles in the same order, with ``vertices`` and ``faces`` ready now.
+
+        The set itself; a mesh still computing its normals
+        (:class:`raycaster.triangles.LoadingTriangleSet`) answers with its
+        vertices before the split, so that what needs only where the triangles
+        are (the BVH, the bounds) need not wait for it.
+        """
+        return self
+
 
 def _vec(value) -> np.ndarray:
     return np.asarray(value, dtype=np.float64).reshape(3)
@@ -532,7 +542,7 @@ class Mesh(Shape):
     kind = "mesh"
 
     def bounding_sphere(self) -> tuple[np.ndarray, float]:
-        v = self.triangles.vertices
+        v = self.triangles.positions().vertices  # the same box, without waiting for a mesh's normals
         lo, hi = v.min(axis=0), v.max(axis=0)
         return (lo + hi) / 2, float(np.linalg.norm(hi - lo) / 2)
 

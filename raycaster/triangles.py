@@ -11,6 +11,10 @@ imports the other for it.)
 
 from __future__ import annotations
 
+import dataclasses
+import queue
+import threading
+
 import numpy as np
 
 from .errors import SceneError
@@ -323,32 +327,210 @@ def assemble_triangles(parts: list, *, flat: bool) -> TriangleSet:
     flat : bool
         Shade with the geometric normal.
     """
-    all_v, all_f, all_n, all_m = [], [], [], []
-    corner_uv = [part[4] if len(part) > 4 else None for part in parts]
+    vertices, faces, normals = _stacked(parts)
+    return TriangleSet(vertices=vertices, faces=faces, normals=normals, **_per_face(parts, flat))
+
+
+def _stacked(parts: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`assemble_triangles`' vertices (V, 3) float64, faces (F, 3) int32 and unit normals (V, 3) float64."""
+    all_v, all_f, all_n = [], [], []
     offset = 0
-    for vertices, faces, n, material, *_ in parts:
+    for vertices, faces, n, *_ in parts:
         length = np.linalg.norm(n, axis=1, keepdims=True)
         # Zero-length normals in a file are unusable; shading falls back to the
         # geometric normal where the interpolated one vanishes.
         all_n.append(np.divide(n, length, out=np.zeros_like(n), where=length > 0))
         all_v.append(vertices)
         all_f.append(faces + offset if offset else faces)
-        all_m.append((material, faces.shape[0]))
         offset += vertices.shape[0]
     # One part (a PLY, an STL) is not stacked: each copy of a 5 M-triangle
     # mesh's faces is 126 MB of fresh memory, 0.1-0.3 s. astype still copies.
     faces = (all_f[0] if len(all_f) == 1 else np.vstack(all_f)).astype(np.int32)
-    face_material, materials = per_face_materials(all_m)
-    return TriangleSet(
-        vertices=np.vstack(all_v),
-        faces=faces,
-        normals=all_n[0] if len(all_n) == 1 else np.vstack(all_n),  # new arrays already
-        part=np.full(faces.shape[0], FLAT, dtype=np.int8),
-        flat=flat,
-        face_material=face_material,
-        materials=materials,
-        uv=_corner_uv(corner_uv, [part[1].shape[0] for part in parts]),
-    )
+    normals = all_n[0] if len(all_n) == 1 else np.vstack(all_n)  # new arrays already
+    return np.vstack(all_v), faces, normals
+
+
+def _per_face(parts: list, flat: bool) -> dict:
+    """:func:`assemble_triangles`' other fields, which need only each part's face count, material and UVs."""
+    face_material, materials = per_face_materials([(part[3], part[1].shape[0]) for part in parts])
+    count = sum(part[1].shape[0] for part in parts)
+    return {
+        "part": np.full(count, FLAT, dtype=np.int8),
+        "flat": flat,
+        "face_material": face_material,
+        "materials": materials,
+        "uv": _corner_uv([part[4] if len(part) > 4 else None for part in parts], [part[1].shape[0] for part in parts]),
+    }
+
+
+def loading_triangles(parts: list, positions: list[np.ndarray]) -> LoadingTriangleSet:
+    """:func:`assemble_triangles` of ``parts`` after :func:`smooth_normals_of_parts`, computed by the worker thread.
+
+    Parameters
+    ----------
+    parts : list of ((V, 3) float64, (F, 3) int, None, Material or None, (F, 3, 2) float or None)
+        As :func:`assemble_triangles` takes them, normals still to be computed;
+        every vertex used by a face.
+    positions : list of (V,) int64
+        :func:`_positions` of each part's vertices.
+    """
+    offsets = np.cumsum([0] + [part[0].shape[0] for part in parts])
+    early_v = parts[0][0] if len(parts) == 1 else np.vstack([part[0] for part in parts])
+    faces = parts[0][1] if len(parts) == 1 else np.vstack([p[1] + o for p, o in zip(parts, offsets, strict=False)])
+    early_f = faces.astype(np.int32)
+    for a in (early_v, early_f):
+        a.flags.writeable = False  # the worker reads the vertices while the BVH is built from them
+    early = TriangleSet(vertices=early_v, faces=early_f, normals=np.zeros((0, 3)), part=np.zeros(0, np.int8))
+
+    def work():
+        smoothed = smooth_normals_of_parts([part[:2] for part in parts], positions=positions)
+        return _stacked([(v, f, n) for v, f, n in smoothed])
+
+    return LoadingTriangleSet(early, work, _per_face(parts, flat=False))
+
+
+_jobs: queue.SimpleQueue = queue.SimpleQueue()
+_worker_lock = threading.Lock()
+_worker: threading.Thread | None = None
+
+
+def _background(job) -> None:
+    """Run ``job()`` on the one worker thread (a daemon, started on first use), after the jobs before it.
+
+    One thread, not one per mesh: a scene of many large meshes computes their
+    normals one after another, beside the main thread's loads and builds, not
+    all at once (their temporaries would all be in memory together).
+    """
+    global _worker
+    with _worker_lock:
+        if _worker is None:
+            _worker = threading.Thread(target=_serve, name="raycaster-normals", daemon=True)
+            _worker.start()
+    _jobs.put(job)
+
+
+def _serve() -> None:
+    while True:
+        _jobs.get()()
+
+
+def _waiting(name: str) -> property:
+    """A :class:`LoadingTriangleSet` field that waits for the worker, read or assigned."""
+
+    def get(self):
+        self._wait()
+        return self.__dict__[name]
+
+    def put(self, value) -> None:
+        self._set(name, value)
+
+    return property(get, put)
+
+
+class LoadingTriangleSet(TriangleSet):
+    """A mesh's :class:`TriangleSet` whose smooth normals a worker thread is still computing.
+
+    A 5 M-triangle file without normals spends about 1.8 s on its
+    crease-preserving smooth normals (:func:`_smooth_normals`), which split the
+    vertices at creases; the BVH needs only where the triangles are. So
+    :func:`raycaster.meshes.load_mesh` hands the normals (and the split
+    vertices and faces they come with) to a worker thread and returns this at
+    once, and the renderer builds the BVH from :meth:`positions` meanwhile
+    (``docs/performance.md``, "Big meshes").
+
+    It is a :class:`TriangleSet` in every other way: reading ``vertices``,
+    ``faces`` or ``normals`` waits for the worker (and raises what it raised),
+    and assigning one waits first, so nobody ever sees a half-made set. The
+    other fields are there from the start. Copies and pickles are plain
+    ``TriangleSet`` objects, made after the wait.
+
+    Parameters
+    ----------
+    early : TriangleSet
+        The same triangles, in the same order, on the vertices before the split
+        (float64 ``vertices``, int32 ``faces``; every vertex used by a face, so
+        that their box is the split vertices' box), and no normals.
+    work : callable
+        Returns ``(vertices, faces, normals)`` as :func:`assemble_triangles` makes them.
+    fields : dict
+        ``part``, ``flat``, ``face_material``, ``materials``, ``uv`` (:func:`_per_face`).
+    """
+
+    def __init__(self, early: TriangleSet, work, fields: dict) -> None:
+        self.__dict__.update(fields)
+        self._early = early
+        self._lock = threading.Lock()
+        self._result: tuple | None = None
+        self._error: BaseException | None = None
+        self._assigned = 0  # how many times vertices, faces or normals were assigned
+        self._keyed = False  # a cache key was taken while loading (geometry.shape_key)
+        self._pending = True  # not waited for yet
+        self._done = threading.Event()
+        _background(lambda: self._run(work))
+
+    def _run(self, work) -> None:
+        try:
+            # errstate is per thread: the loader's (no overflow warnings ahead of its own messages) is wanted here too.
+            with np.errstate(over="ignore", invalid="ignore"):
+                self._result = work()
+        except BaseException as exc:  # handed to whoever reads the arrays
+            self._error = exc
+        finally:
+            self._done.set()
+
+    def _wait(self) -> None:
+        if not self._pending and self._error is None:
+            return
+        with self._lock:
+            if self._pending:
+                self._done.wait()
+                self._pending = False
+                if self._error is None:
+                    values = dict(zip(("_vertices", "_faces", "_normals"), self._result, strict=True))
+                    if self._keyed:  # the key taken while loading stands for these arrays: no write may go unseen
+                        for a in values.values():
+                            a.flags.writeable = False
+                    self.__dict__.update(values)
+                    self._result = self._early = None
+            if self._error is not None:
+                raise self._error
+
+    def _set(self, name: str, value) -> None:
+        self._wait()
+        with self._lock:
+            self._assigned += 1
+            self.__dict__[name] = value
+
+    vertices = _waiting("_vertices")
+    faces = _waiting("_faces")
+    normals = _waiting("_normals")
+
+    @property
+    def loading(self) -> bool:
+        """Whether the worker has not been waited for yet."""
+        return self._pending
+
+    def positions(self) -> TriangleSet:
+        """The same triangles in the same order, at once: before the wait, the vertices before the split."""
+        early = self._early
+        return early if early is not None else self
+
+    def cache_token(self) -> tuple | None:
+        """For :func:`raycaster.geometry.shape_key`: a key for the arrays the worker makes, the same before
+        and after the wait (so a second render finds the BVH built during the first), or None once one
+        was assigned (then they are keyed as any set's are)."""
+        with self._lock:
+            if self._assigned:
+                return None
+            if self._pending:
+                self._keyed = True  # _wait freezes what it receives
+            elif not self._keyed:
+                return None  # waited for before any key was taken: an ordinary set
+            return ("loading", id(self))
+
+    def __reduce__(self):
+        self._wait()
+        return (TriangleSet, tuple(getattr(self, f.name) for f in dataclasses.fields(TriangleSet)))
 
 
 def _corner_uv(parts: list, counts: list[int]) -> np.ndarray | None:

@@ -5,18 +5,29 @@
   ``trimesh.load(..., process=False)`` gives, on files written here by a writer
   of the test's own, in every layout the shortcut takes; every other layout must
   go to trimesh.
+- A large mesh's smooth normals are computed on a worker thread while the BVH is
+  built (``triangles.LoadingTriangleSet``): the set must read as the one the
+  synchronous load makes, to the bit, render the same frame to the bit, wait
+  for the worker before anyone sees its arrays, and keep the cache's rules (no
+  stale image, no second BVH).
 """
 
 from __future__ import annotations
 
+import copy
+import pickle
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import SCENES, assert_same_frame
 
-from raycaster import meshcheck, meshes
+import raycaster
+from raycaster import geometry, kernels, meshcheck, meshes, triangles
+
+needs_numba = pytest.mark.skipif(kernels.get() is None, reason="numba is not installed (or RAYCASTER_NUMBA=0)")
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -159,3 +170,175 @@ def test_plain_ply_imports_neither_trimesh_nor_scipy(tmp_path):
     assert done.returncode == 0, done.stderr
     count, trimesh_in, scipy_in = done.stdout.split()
     assert int(count) > 0 and trimesh_in == "False" and scipy_in == "False"
+
+
+# -- Smooth normals on the worker thread ---------------------------------------------------
+
+
+def _background(monkeypatch, on: bool) -> None:
+    """Every mesh's normals on the worker (threshold 0), or none (threshold above any test mesh)."""
+    monkeypatch.setattr(meshes, "BACKGROUND_NORMALS_FROM", 0 if on else 10**12)
+
+
+def _creased_meshes(tmp_path: Path) -> list[Path]:
+    """PLY files without normals: a sphere (soft), a box (creases everywhere), a split-corner copy
+    of the box (as an STL repeats corners: positions, not indices, join it), zero coordinates of both signs."""
+    import trimesh
+
+    ico = trimesh.creation.icosphere(subdivisions=3)
+    box = trimesh.creation.box()
+    split = box.vertices[box.faces].reshape(-1, 3)
+    signed = split.copy()
+    signed[::2][signed[::2] == 0] = -0.0
+    paths = []
+    for name, (v, f) in {
+        "ico": (ico.vertices, ico.faces),
+        "box": (box.vertices, box.faces),
+        "split": (split, np.arange(len(split)).reshape(-1, 3)),
+        "signed": (signed, np.arange(len(signed)).reshape(-1, 3)),
+    }.items():
+        path = tmp_path / f"{name}.ply"
+        path.write_bytes(_ply(v, f.tolist(), vertex_types=("f8", "f8", "f8")))
+        paths.append(path)
+    return paths
+
+
+@needs_numba
+def test_background_normals_give_the_synchronous_triangle_set(tmp_path, monkeypatch):
+    for path in _creased_meshes(tmp_path):
+        _background(monkeypatch, True)
+        late = meshes.load_mesh(path)
+        assert isinstance(late, triangles.LoadingTriangleSet)
+        _background(monkeypatch, False)
+        now = meshes.load_mesh(path)
+        assert type(now) is triangles.TriangleSet
+        for name in ("vertices", "faces", "normals", "part"):
+            a, b = getattr(late, name), getattr(now, name)
+            assert a.dtype == b.dtype, name
+            np.testing.assert_array_equal(a, b, err_msg=name)
+        assert late.flat == now.flat and late.uv is None and late.face_material is None
+        assert not late.loading
+        # The early triangles are the same triangles, in the same order (as numbers: -0.0 == 0.0).
+        early = meshes.load_mesh(path).positions()
+        np.testing.assert_array_equal(early.vertices[early.faces], now.vertices[now.faces])
+
+
+def _mesh_scene(path: Path) -> str:
+    return f"""
+[image]
+width = 96
+height = 72
+[camera]
+eye = [0.4, 0.7, 3.2]
+look_at = [0, 0, 0]
+fov = 45
+[materials.m]
+diffuse = [0.7, 0.5, 0.3]
+specular = [0.5, 0.5, 0.5]
+shininess = 30
+[[lights]]
+type = "point"
+position = [3, 4, 5]
+ambient = [0.2, 0.2, 0.2]
+diffuse = [1, 1, 1]
+specular = [1, 1, 1]
+[[objects]]
+shape = "mesh"
+file = {str(path)!r}
+material = "m"
+transform = {{ rotate = {{ axis = [1, 1, 0], degrees = 30 }} }}
+"""
+
+
+@needs_numba
+@pytest.mark.parametrize("scene", ["ico", "box", "split", "signed", "mesh.toml", "room.toml"])
+def test_background_normals_render_the_same_frame(tmp_path, monkeypatch, scene):
+    """The BVH built from the vertices before the split while the normals are computed: the same frame, to the bit."""
+    if scene.endswith(".toml"):
+        path = SCENES / scene
+        if not path.is_file():
+            pytest.skip(f"{path} is absent")
+    else:
+        (mesh,) = [p for p in _creased_meshes(tmp_path) if p.stem == scene]
+        path = tmp_path / "scene.toml"
+        path.write_text(_mesh_scene(mesh))
+    frames = []
+    for on in (True, False):
+        _background(monkeypatch, on)
+        loaded = raycaster.load_scene(path)
+        sets = [o.shape.triangles for o in loaded.objects if isinstance(o.shape, raycaster.shapes.Mesh)]
+        assert sets and (any(isinstance(t, triangles.LoadingTriangleSet) for t in sets) == on or scene == "room.toml")
+        frames.append(raycaster.render(loaded, threads=2))
+    assert_same_frame(*frames)
+    assert (frames[0].alpha > 0).sum() > 100 and frames[0].color.max() > 0.1  # something was seen, and lit
+
+
+@needs_numba
+def test_background_normals_keep_the_cache_rules(tmp_path, monkeypatch):
+    """A second render builds nothing; the computed arrays are read-only once keyed; assigning
+    new normals is seen (a new render, equal to a fresh load given the same normals)."""
+    _background(monkeypatch, True)
+    (path,) = [p for p in _creased_meshes(tmp_path) if p.stem == "box"]
+    scene_path = tmp_path / "scene.toml"
+    scene_path.write_text(_mesh_scene(path))
+    scene = raycaster.load_scene(scene_path)
+    tris = scene.objects[0].shape.triangles
+    assert isinstance(tris, triangles.LoadingTriangleSet)
+    first = raycaster.render(scene)
+    counts = geometry.scene_cache(scene).counts
+    assert counts["bvh"] == 1 and counts["geometry"] == 1
+    again = raycaster.render(scene)
+    assert counts["bvh"] == 1 and counts["geometry"] == 1
+    assert_same_frame(first, again)
+    with pytest.raises(ValueError, match="read-only"):
+        tris.normals[0, 0] = 1.0  # keyed while loading: an in-place write must fail, not go unseen
+    tris.normals = -tris.normals  # inside out: every diffuse term changes
+    edited = raycaster.render(scene)
+    assert counts["geometry"] == 2
+    assert not np.array_equal(edited.color, first.color)
+    fresh = raycaster.load_scene(scene_path)
+    fresh.objects[0].shape.triangles.normals = -fresh.objects[0].shape.triangles.normals
+    assert_same_frame(edited, raycaster.render(fresh))
+
+
+@needs_numba
+def test_background_normals_copy_and_pickle_as_plain_sets(tmp_path, monkeypatch):
+    _background(monkeypatch, True)
+    path = _creased_meshes(tmp_path)[0]
+    for clone in (copy.copy, copy.deepcopy, lambda t: pickle.loads(pickle.dumps(t))):
+        late = meshes.load_mesh(path)
+        other = clone(late)
+        assert type(other) is triangles.TriangleSet
+        for name in ("vertices", "faces", "normals", "part"):
+            np.testing.assert_array_equal(getattr(other, name), getattr(late, name), err_msg=name)
+
+
+@needs_numba
+def test_background_normals_hand_a_failure_to_the_reader(tmp_path, monkeypatch):
+    _background(monkeypatch, True)
+
+    def fails(*args, **kwargs):
+        raise MemoryError("no room for the normals")
+
+    monkeypatch.setattr(triangles, "smooth_normals_of_parts", fails)
+    late = meshes.load_mesh(_creased_meshes(tmp_path)[0])
+    for _ in range(2):  # every reader, not only the first
+        with pytest.raises(MemoryError, match="no room"):
+            late.normals  # noqa: B018
+
+
+@needs_numba
+def test_unused_vertices_or_file_normals_wait_for_the_load(tmp_path, monkeypatch):
+    """The BVH reads the early vertices' box: with a vertex no face uses it would be another box."""
+    _background(monkeypatch, True)
+    import trimesh
+
+    box = trimesh.creation.box()
+    path = tmp_path / "spare.ply"
+    path.write_bytes(_ply(np.vstack([box.vertices, [[50.0, 0, 0]]]), box.faces.tolist()))
+    assert type(meshes.load_mesh(path)) is triangles.TriangleSet
+    path.write_bytes(_ply(box.vertices, box.faces.tolist()))
+    assert isinstance(meshes.load_mesh(path), triangles.LoadingTriangleSet)
+    assert type(meshes.load_mesh(path, normals="flat")) is triangles.TriangleSet
+    monkeypatch.setenv("RAYCASTER_NUMBA", "0")
+    assert type(meshes.load_mesh(path)) is triangles.TriangleSet  # numpy's path keeps the load whole
