@@ -491,6 +491,15 @@ def _world_normals(transform: np.ndarray, normals: np.ndarray) -> np.ndarray:
     is skipped (it is exact: ``n @ I == n``) and whose normalisation is kept."""
     if np.array_equal(transform[:3, :3], np.eye(3)):
         n = np.asarray(normals, np.float64)
+        from . import kernels
+
+        kern = kernels.get()
+        if kern is not None and n.ndim == 2 and n.shape[1] == 3 and n.flags.c_contiguous:
+            # The lines below in one pass, writing the float32 directly (kernels_numba.unit_rows):
+            # 0.33 s of temporaries at 2.6 M vertices.
+            out = np.empty(n.shape, np.float32)
+            kern.unit_rows(n, out)
+            return out
         length = np.linalg.norm(n, axis=-1, keepdims=True)
         return np.divide(n, length, out=np.zeros_like(n), where=length > 0).astype(np.float32)
     return transform_normals(transform, normals).astype(np.float32)

@@ -841,7 +841,7 @@ def _root(parent, i):
 
 
 @jit
-def crease_fans(vertices, faces, pos, order, cos_crease):
+def crease_fans(vertices, faces, ids, order, cos_crease):
     """:func:`raycaster.triangles._smooth_normals` after its sort, in one pass per step.
 
     Transcribes the numpy code line for line, without its temporaries (each a
@@ -856,8 +856,10 @@ def crease_fans(vertices, faces, pos, order, cos_crease):
     ----------
     vertices : (V, 3) float64
     faces : (F, 3) int64
-    pos : (F, 3) int64
-        The position id of each corner (:func:`raycaster.triangles._positions`).
+    ids : (V,) int64
+        The position id of each vertex (:func:`raycaster.triangles._positions`);
+        a corner's is ``ids[faces[f, k]]``, read where it is needed (an (F, 3)
+        gather of them was 0.3 s of fresh memory at 5 M triangles).
     order : (3 F,) int64
         The half-edges (edge k of face f is ``3 f + k``, from corner k to k + 1)
         sorted stably by (lower, higher) position id of their ends.
@@ -886,8 +888,8 @@ def crease_fans(vertices, faces, pos, order, cos_crease):
     for i in range(corners - 1):
         h, g = order[i], order[i + 1]
         fh, kh, fg, kg = h // 3, h % 3, g // 3, g % 3
-        ah, bh = pos[fh, kh], pos[fh, (kh + 1) % 3]
-        ag, bg = pos[fg, kg], pos[fg, (kg + 1) % 3]
+        ah, bh = ids[faces[fh, kh]], ids[faces[fh, (kh + 1) % 3]]
+        ag, bg = ids[faces[fg, kg]], ids[faces[fg, (kg + 1) % 3]]
         if min(ah, bh) != min(ag, bg) or max(ah, bh) != max(ag, bg):
             continue
         dot = face_n[fh, 0] * face_n[fg, 0] + face_n[fh, 1] * face_n[fg, 1] + face_n[fh, 2] * face_n[fg, 2]
@@ -1061,8 +1063,8 @@ def lexsort2(lo, hi, buckets):
 
 
 @jit
-def edge_order(pos, groups):
-    """The half-edges of ``pos`` sorted as :func:`raycaster.triangles._smooth_normals` sorts them.
+def edge_order(faces, ids, groups):
+    """The half-edges of ``faces`` sorted as :func:`raycaster.triangles._smooth_normals` sorts them.
 
     Edge k of face f (half-edge ``3 f + k``) runs from corner k to corner k + 1;
     the order is ``np.lexsort((hi, lo))`` of the lower and higher position id of
@@ -1070,16 +1072,17 @@ def edge_order(pos, groups):
 
     Parameters
     ----------
-    pos : (F, 3) int64
-        The position id of each corner, each in ``[0, groups)``.
+    faces : (F, 3) int64
+    ids : (V,) int64
+        The position id of each vertex, each in ``[0, groups)``.
     groups : int
     """
-    count = pos.shape[0]
+    count = faces.shape[0]
     lo = np.empty(3 * count, np.int64)
     hi = np.empty(3 * count, np.int64)
     for f in range(count):
         for k in range(3):
-            a, b = pos[f, k], pos[f, (k + 1) % 3]
+            a, b = ids[faces[f, k]], ids[faces[f, (k + 1) % 3]]
             lo[3 * f + k], hi[3 * f + k] = min(a, b), max(a, b)
     return lexsort2(lo, hi, groups)
 
@@ -1170,3 +1173,28 @@ def orient_to_normals(vertices, faces, normals, out):
         else:
             out[f, 1], out[f, 2] = b, c
     return turned
+
+
+@jit
+def unit_rows(n, out):
+    """``out`` = the rows of ``n`` divided by their length, zero where it is not positive (or is NaN).
+
+    :func:`raycaster.triangles._stacked`'s ``np.divide(n, np.linalg.norm(n, axis=1,
+    keepdims=True), where=length > 0)`` to the bit (numpy sums a row's three
+    squares left to right, ``(x x + y y) + z z``, as here;
+    ``tests/test_big_mesh.py`` holds the two equal), in one pass and with no
+    temporaries; ``out`` may be ``n`` itself, or float32 (each quotient
+    rounded once, as ``astype`` rounds it: :func:`raycaster.geometry._world_normals`).
+
+    Parameters
+    ----------
+    n : (V, 3) float64
+    out : (V, 3) float64 or float32
+    """
+    for i in range(n.shape[0]):
+        x, y, z = n[i, 0], n[i, 1], n[i, 2]
+        length = math.sqrt(x * x + y * y + z * z)
+        if length > 0:
+            out[i, 0], out[i, 1], out[i, 2] = x / length, y / length, z / length
+        else:
+            out[i, 0], out[i, 1], out[i, 2] = 0.0, 0.0, 0.0

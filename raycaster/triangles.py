@@ -120,7 +120,6 @@ def _smooth_normals(
     # Edge k of a face runs from its corner k to corner k + 1, between two
     # positions; sorted by them (stably), the faces on one edge are neighbours.
     ids = _positions(vertices) if positions is None else np.asarray(positions, dtype=np.int64)
-    pos = ids[faces]
     cos_crease = float(np.cos(np.radians(CREASE_ANGLE_DEG)))
     from . import kernels
 
@@ -130,12 +129,11 @@ def _smooth_normals(
         # sort done by buckets (kernels_numba.edge_order; np.lexsort of 15.7 M
         # half-edges took a second): numpy's temporaries over 3 F corners were
         # most of a large load.
-        pos = np.ascontiguousarray(pos)
-        order = kern.edge_order(pos, int(ids.max()) + 1)
-        out_vertices, fan, normals = kern.crease_fans(
-            np.ascontiguousarray(vertices), np.ascontiguousarray(faces), pos, order, cos_crease
-        )
+        faces, ids = np.ascontiguousarray(faces), np.ascontiguousarray(ids)
+        order = kern.edge_order(faces, ids, int(ids.max()) + 1)
+        out_vertices, fan, normals = kern.crease_fans(np.ascontiguousarray(vertices), faces, ids, order, cos_crease)
         return out_vertices, fan.reshape(count, 3), normals
+    pos = ids[faces]
     a, b = pos, np.roll(pos, -1, axis=1)
     swap = a > b
     lo, hi = np.where(swap, b, a).ravel(), np.where(swap, a, b).ravel()
@@ -331,15 +329,28 @@ def assemble_triangles(parts: list, *, flat: bool) -> TriangleSet:
     return TriangleSet(vertices=vertices, faces=faces, normals=normals, **_per_face(parts, flat))
 
 
-def _stacked(parts: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`assemble_triangles`' vertices (V, 3) float64, faces (F, 3) int32 and unit normals (V, 3) float64."""
+def _stacked(parts: list, *, own: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`assemble_triangles`' vertices (V, 3) float64, faces (F, 3) int32 and unit normals (V, 3) float64.
+
+    ``own``: the parts' normals are this call's to overwrite (computed for it), so
+    the compiled path normalises them in place: no fresh 60 MB at 2.6 M vertices.
+    """
+    from . import kernels
+
+    kern = kernels.get()
     all_v, all_f, all_n = [], [], []
     offset = 0
     for vertices, faces, n, *_ in parts:
-        length = np.linalg.norm(n, axis=1, keepdims=True)
-        # Zero-length normals in a file are unusable; shading falls back to the
-        # geometric normal where the interpolated one vanishes.
-        all_n.append(np.divide(n, length, out=np.zeros_like(n), where=length > 0))
+        if kern is not None and n.dtype == np.float64 and n.flags.c_contiguous:
+            # The two lines below in one pass, to the bit (kernels_numba.unit_rows).
+            out = n if own and n.flags.writeable else np.empty_like(n)
+            kern.unit_rows(n, out)
+            all_n.append(out)
+        else:
+            length = np.linalg.norm(n, axis=1, keepdims=True)
+            # Zero-length normals in a file are unusable; shading falls back to the
+            # geometric normal where the interpolated one vanishes.
+            all_n.append(np.divide(n, length, out=np.zeros_like(n), where=length > 0))
         all_v.append(vertices)
         all_f.append(faces + offset if offset else faces)
         offset += vertices.shape[0]
@@ -374,19 +385,22 @@ def loading_triangles(parts: list, positions: list[np.ndarray]) -> LoadingTriang
     positions : list of (V,) int64
         :func:`_positions` of each part's vertices.
     """
-    offsets = np.cumsum([0] + [part[0].shape[0] for part in parts])
-    early_v = parts[0][0] if len(parts) == 1 else np.vstack([part[0] for part in parts])
-    faces = parts[0][1] if len(parts) == 1 else np.vstack([p[1] + o for p, o in zip(parts, offsets, strict=False)])
-    early_f = faces.astype(np.int32)
-    for a in (early_v, early_f):
-        a.flags.writeable = False  # the worker reads the vertices while the BVH is built from them
-    early = TriangleSet(vertices=early_v, faces=early_f, normals=np.zeros((0, 3)), part=np.zeros(0, np.int8))
 
     def work():
         smoothed = smooth_normals_of_parts([part[:2] for part in parts], positions=positions)
-        return _stacked([(v, f, n) for v, f, n in smoothed])
+        return _stacked([(v, f, n) for v, f, n in smoothed], own=True)
 
-    return LoadingTriangleSet(early, work, _per_face(parts, flat=False))
+    # The worker starts first; the early triangles are made meanwhile, before anyone holds the set.
+    loading = LoadingTriangleSet(None, work, _per_face(parts, flat=False))
+    offsets = np.cumsum([0] + [part[0].shape[0] for part in parts])
+    early_v = parts[0][0] if len(parts) == 1 else np.vstack([part[0] for part in parts])
+    faces = parts[0][1] if len(parts) == 1 else np.vstack([p[1] + o for p, o in zip(parts, offsets, strict=False)])
+    # (Not read-only: the worker's kernels read the same vertices, and numba compiles
+    # read-only arrays as another type. Only the BVH and the bounds read these.)
+    loading._early = TriangleSet(
+        vertices=early_v, faces=faces.astype(np.int32), normals=np.zeros((0, 3)), part=np.zeros(0, np.int8)
+    )
+    return loading
 
 
 _jobs: queue.SimpleQueue = queue.SimpleQueue()
@@ -446,17 +460,18 @@ class LoadingTriangleSet(TriangleSet):
 
     Parameters
     ----------
-    early : TriangleSet
+    early : TriangleSet or None
         The same triangles, in the same order, on the vertices before the split
         (float64 ``vertices``, int32 ``faces``; every vertex used by a face, so
-        that their box is the split vertices' box), and no normals.
+        that their box is the split vertices' box), and no normals; None
+        if the caller sets ``_early`` itself before handing the set on.
     work : callable
         Returns ``(vertices, faces, normals)`` as :func:`assemble_triangles` makes them.
     fields : dict
         ``part``, ``flat``, ``face_material``, ``materials``, ``uv`` (:func:`_per_face`).
     """
 
-    def __init__(self, early: TriangleSet, work, fields: dict) -> None:
+    def __init__(self, early: TriangleSet | None, work, fields: dict) -> None:
         self.__dict__.update(fields)
         self._early = early
         self._lock = threading.Lock()

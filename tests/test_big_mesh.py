@@ -342,3 +342,33 @@ def test_unused_vertices_or_file_normals_wait_for_the_load(tmp_path, monkeypatch
     assert type(meshes.load_mesh(path, normals="flat")) is triangles.TriangleSet
     monkeypatch.setenv("RAYCASTER_NUMBA", "0")
     assert type(meshes.load_mesh(path)) is triangles.TriangleSet  # numpy's path keeps the load whole
+
+
+@needs_numba
+def test_unit_rows_is_numpys_normalisation_to_the_bit(monkeypatch):
+    """kernels_numba.unit_rows against the numpy lines it replaces (triangles._stacked, geometry._world_normals):
+    float64 and float32 results, zero, tiny, huge, NaN and inf rows, in place too."""
+    rng = np.random.default_rng(8)
+    n = rng.normal(size=(20000, 3)) * 10.0 ** rng.integers(-160, 160, size=(20000, 1))
+    n[:50] = 0.0
+    n[50:60] = np.nan
+    n[60:70, 1] = np.inf
+    n[70:80] = [[1e-300, 0, 0]]
+    with np.errstate(all="ignore"):
+        length = np.linalg.norm(n, axis=1, keepdims=True)
+        expect = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+        for out in (np.empty_like(n), np.empty(n.shape, np.float32)):
+            kernels.get().unit_rows(n, out)
+            np.testing.assert_array_equal(out, expect.astype(out.dtype))
+        inplace = n.copy()
+        kernels.get().unit_rows(inplace, inplace)
+        np.testing.assert_array_equal(inplace, expect)
+        # Through the callers, against their numpy path.
+        compiled = geometry._world_normals(np.eye(4), n)
+        monkeypatch.setenv("RAYCASTER_NUMBA", "0")
+        plain = geometry._world_normals(np.eye(4), n)
+        stacked = triangles._stacked([(n, np.zeros((0, 3), np.int64), n)])[2]
+        monkeypatch.setenv("RAYCASTER_NUMBA", "1")
+    assert compiled.dtype == plain.dtype == np.float32
+    np.testing.assert_array_equal(compiled, plain)
+    np.testing.assert_array_equal(triangles._stacked([(n, np.zeros((0, 3), np.int64), n)])[2], stacked)
