@@ -949,7 +949,7 @@ def _mix(h):
 
 
 @jit
-def position_ids(values, bits):
+def position_ids(vertices):
     """:func:`raycaster.triangles._positions` by hashing instead of sorting.
 
     The same partition of the rows as ``triangles._row_groups`` (rows equal as
@@ -957,13 +957,15 @@ def position_ids(values, bits):
     of in sorted order, which no caller depends on: a lexsort of 2.6 M rows
     took about a second, one pass through an open-addressed table a tenth of it.
 
+    Rows are hashed by the bits of their coordinates plus 0.0 (which turns
+    -0.0 into 0.0, so that equal numbers have equal bits) and compared as
+    numbers, so 0.0 and -0.0 are one position; a row with a NaN equals
+    nothing. (An earlier version took the rows plus 0.0 as an array: 0.15 s
+    of fresh memory at 2.6 M vertices.)
+
     Parameters
     ----------
-    values : (V, 3) float64
-        The positions plus 0.0, which turns -0.0 into 0.0, so that equal bits
-        mean equal numbers.
-    bits : (V, 3) int64
-        ``values`` viewed as integers, the hash keys.
+    vertices : (V, 3) float64
 
     Returns
     -------
@@ -971,20 +973,24 @@ def position_ids(values, bits):
     groups : int
         How many distinct positions (ids run from 0 to ``groups - 1``).
     """
-    n = values.shape[0]
+    n = vertices.shape[0]
     size = 16
     while size < 2 * n:  # at most half full, so probes stay short
         size *= 2
     mask = np.uint64(size - 1)
     table = np.full(size, -1, np.int64)
     ids = np.empty(n, np.int64)
+    scratch = np.empty(3, np.float64)
+    bits = scratch.view(np.int64)  # a row's coordinates' bits, through one small array
     groups = 0
     for i in range(n):
-        if values[i, 0] != values[i, 0] or values[i, 1] != values[i, 1] or values[i, 2] != values[i, 2]:
+        x, y, z = vertices[i, 0], vertices[i, 1], vertices[i, 2]
+        if x != x or y != y or z != z:
             ids[i] = groups  # NaN equals nothing, itself included, as in the sort
             groups += 1
             continue
-        b0, b1, b2 = bits[i, 0], bits[i, 1], bits[i, 2]
+        scratch[0], scratch[1], scratch[2] = x + 0.0, y + 0.0, z + 0.0
+        b0, b1, b2 = bits[0], bits[1], bits[2]
         h = _mix(np.uint64(b0) + _GOLDEN)
         h = _mix(h ^ np.uint64(b1))
         h = _mix(h ^ np.uint64(b2))
@@ -996,7 +1002,7 @@ def position_ids(values, bits):
                 ids[i] = groups
                 groups += 1
                 break
-            if bits[j, 0] == b0 and bits[j, 1] == b1 and bits[j, 2] == b2:
+            if vertices[j, 0] == x and vertices[j, 1] == y and vertices[j, 2] == z:
                 ids[i] = ids[j]
                 break
             slot = (slot + 1) & (size - 1)

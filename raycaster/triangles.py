@@ -68,10 +68,8 @@ def _positions(vertices: np.ndarray) -> np.ndarray:
     vertices = np.asarray(vertices).reshape(-1, 3)
     kern = kernels.get()
     if kern is not None:
-        # float64 holds float32 and int32 coordinates exactly, so rows equal as
-        # numbers stay equal; + 0.0 turns -0.0 into 0.0, so equal numbers have equal bits.
-        values = np.ascontiguousarray(vertices, dtype=np.float64) + 0.0
-        return kern.position_ids(values, values.view(np.int64))[0]
+        # float64 holds float32 and int32 coordinates exactly, so rows equal as numbers stay equal.
+        return kern.position_ids(np.ascontiguousarray(vertices, dtype=np.float64))[0]
     return _row_groups(vertices)[0]
 
 
@@ -332,8 +330,9 @@ def assemble_triangles(parts: list, *, flat: bool) -> TriangleSet:
 def _stacked(parts: list, *, own: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`assemble_triangles`' vertices (V, 3) float64, faces (F, 3) int32 and unit normals (V, 3) float64.
 
-    ``own``: the parts' normals are this call's to overwrite (computed for it), so
-    the compiled path normalises them in place: no fresh 60 MB at 2.6 M vertices.
+    ``own``: the parts' arrays are this call's (computed for it), so the compiled
+    path normalises the normals in place, and one part's vertices are taken as
+    they are: no fresh 60 MB for either at 2.6 M vertices.
     """
     from . import kernels
 
@@ -358,7 +357,7 @@ def _stacked(parts: list, *, own: bool = False) -> tuple[np.ndarray, np.ndarray,
     # mesh's faces is 126 MB of fresh memory, 0.1-0.3 s. astype still copies.
     faces = (all_f[0] if len(all_f) == 1 else np.vstack(all_f)).astype(np.int32)
     normals = all_n[0] if len(all_n) == 1 else np.vstack(all_n)  # new arrays already
-    return np.vstack(all_v), faces, normals
+    return all_v[0] if own and len(all_v) == 1 else np.vstack(all_v), faces, normals
 
 
 def _per_face(parts: list, flat: bool) -> dict:
