@@ -23,10 +23,14 @@ the shared machine was running):
   (``pip install -e '.[bench]'``).
 
 Then raycaster's time split, in one process, by ``time.perf_counter`` around the
-functions the command calls: the file check, trimesh's load, the checks, the
-smooth normals, assembling the triangle set, ``prepare`` (our arrays and the BVH),
-the render (into memory) and the EXR write, and the streamed render-and-write the
-command does. Prints Markdown tables (``docs/performance.md``, "Big meshes").
+functions the command calls: the file check, the read (numpy's, for a plain
+binary PLY; trimesh's otherwise), the checks, the smooth normals and assembling
+the triangle set each timed alone, then the whole load as the command does it
+(``load_scene``, which returns while a worker thread computes the normals),
+``prepare`` (the BVH, built meanwhile, then our arrays, which wait for the
+normals), the render (into memory) and the EXR write, and the streamed
+render-and-write the command does. Prints Markdown tables
+(``docs/performance.md``, "Big meshes").
 """
 
 from __future__ import annotations
@@ -185,23 +189,35 @@ def split(ply: Path, scene_path: Path, threads: int) -> list[tuple[str, float]]:
         v, f = np.eye(4, 3), np.array([[0, 1, 2], [0, 2, 3], [0, 3, 1], [1, 3, 2]])
         triangles.smooth_normals_of_parts([(v, f[triangles._checked_triangles(v, f, "m")[0]])])
 
-    # The imports, in this process already made: timed as a process of their own.
-    imports = "import raycaster.cli, raycaster.parser, trimesh, OpenImageIO; raycaster.kernels.get()"
+    # The imports, in this process already made: timed as a process of their own. (The
+    # command imports trimesh only for a mesh that is not a plain binary PLY, meshcheck.read_plain_ply.)
+    imports = "import raycaster.cli, raycaster.parser, OpenImageIO; raycaster.kernels.get()"
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     seconds = statistics.median(timed([sys.executable, "-c", imports], env) for _ in range(3))
-    steps.append(("start-up: a process importing raycaster, trimesh, OpenImageIO, numba (median of 3)", seconds))
+    steps.append(("start-up: a process importing raycaster, OpenImageIO, numba (median of 3)", seconds))
     step("numba: first calls of the mesh kernels (a tetrahedron)", warm)
 
-    step("file check (`meshcheck.check_mesh_file`)", meshcheck.check_mesh_file, ply, "mesh")
-    (vertices, faces, *_), *_ = step("trimesh load (`process=False`)", lambda: list(meshes._geometry_parts(ply, "m")))
+    data = step("file check (`meshcheck.check_mesh_file`)", meshcheck.check_mesh_file, ply, "mesh")
+    plain = meshcheck.read_plain_ply(data)
+    if plain is None:
+        step("read (trimesh, `process=False`)", lambda: list(meshes._geometry_parts(ply, "m")))
+        (vertices, faces, *_), *_ = meshes._geometry_parts(ply, "m")
+    else:
+        vertices, faces = step("read (`meshcheck.read_plain_ply`: numpy, no trimesh)", meshcheck.read_plain_ply, data)
+    del data, plain
     keep, ids = step("checks (`validate_triangles`)", triangles._checked_triangles, vertices, faces, "m")
     faces = faces[keep]
-    ((v, f, n),) = step("smooth normals", triangles.smooth_normals_of_parts, [(vertices, faces)], positions=[ids])
+    ((v, f, n),) = step(
+        "smooth normals, alone (the command's worker thread computes them during prepare)",
+        triangles.smooth_normals_of_parts, [(vertices, faces)], positions=[ids],
+    )  # fmt: skip
     step("assemble (`assemble_triangles`)", triangles.assemble_triangles, [(v, f, n, None)], flat=False)
     del vertices, faces, v, f, n
-    scene = step("whole load (`load_scene`, the steps above)", parser.load_scene, scene_path)
-    # The BVH, timed inside prepare around the class that builds it.
+    scene = step("whole load (`load_scene`: returns while the worker computes the normals)", parser.load_scene,
+                 scene_path)  # fmt: skip
+    # The BVH, timed inside prepare around the class that builds it, and the wait for the normals.
     real, built = embree.ShapeBVH, []
+    real_wait, waited = triangles.LoadingTriangleSet._wait, []
 
     def timed_bvh(*args, **kwargs):
         start = time.perf_counter()
@@ -209,12 +225,18 @@ def split(ply: Path, scene_path: Path, threads: int) -> list[tuple[str, float]]:
         built.append(time.perf_counter() - start)
         return bvh
 
-    embree.ShapeBVH = timed_bvh
+    def timed_wait(self):
+        start = time.perf_counter()
+        real_wait(self)
+        waited.append(time.perf_counter() - start)
+
+    embree.ShapeBVH, triangles.LoadingTriangleSet._wait = timed_bvh, timed_wait
     try:
-        step("prepare (our arrays, the BVH)", geometry.prepare, scene, SIZE, SIZE)
+        step("prepare (the BVH, then our arrays)", geometry.prepare, scene, SIZE, SIZE)
     finally:
-        embree.ShapeBVH = real
+        embree.ShapeBVH, triangles.LoadingTriangleSet._wait = real, real_wait
     steps.append(("of which the BVH (`embree.ShapeBVH`; none: the embreex backend)", sum(built)))
+    steps.append(("of which waiting for the normals after the BVH (`LoadingTriangleSet`)", max(waited, default=0.0)))
     frame = step("render, into memory", schedule.render, scene, SIZE, SIZE, 1, threads)
     with tempfile.TemporaryDirectory() as tmp:
         step("EXR write (`write_image`)", film.write_image, frame, Path(tmp) / "a.exr")
