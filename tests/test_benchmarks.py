@@ -169,8 +169,11 @@ def test_big_mesh_quick_times_both_processes_and_the_split(tmp_path):
     # Mitsuba 3 is either timed the same way or said to be skipped.
     peer = rows["Mitsuba 3 `scalar_rgb`, `direct`, 1 spp"]
     assert "skipped" in peer[0] or (value(peer[0]) > 0 and value(peer[1]) > 0)
-    for step in ("trimesh load (`process=False`)", "checks (`validate_triangles`)", "smooth normals",
-                 "prepare (our arrays, the BVH)", "render, into memory", "EXR write (`write_image`)"):  # fmt: skip
+    for step in ("read (`meshcheck.read_plain_ply`: numpy, no trimesh)", "checks (`validate_triangles`)",
+                 "smooth normals, alone (the command's worker thread computes them during prepare)",
+                 "prepare (the BVH, then our arrays)",
+                 "of which waiting for the normals after the BVH (`LoadingTriangleSet`)",
+                 "render, into memory", "EXR write (`write_image`)"):  # fmt: skip
         assert value(rows[step][0]) >= 0, step
 
 
