@@ -1094,6 +1094,41 @@ def edge_order(faces, ids, groups):
 
 
 @jit
+def kept_order(order, keep):
+    """:func:`edge_order` of ``faces[keep]``, from :func:`edge_order` of all the ``faces``.
+
+    The sort is stable, so dropping the half-edges of the faces not kept leaves
+    the others in the order a sort of them alone gives; each is renumbered to
+    its face's place among the kept ones.
+
+    Parameters
+    ----------
+    order : (3 F,) int64
+    keep : (F,) bool
+
+    Returns
+    -------
+    (3 K,) int64
+        K the number of faces kept.
+    """
+    count = keep.shape[0]
+    place = np.empty(count, np.int64)
+    kept = 0
+    for f in range(count):
+        place[f] = kept
+        kept += 1 if keep[f] else 0
+    out = np.empty(3 * kept, np.int64)
+    j = 0
+    for i in range(order.shape[0]):
+        h = order[i]
+        f = h // 3
+        if keep[f]:
+            out[j] = 3 * place[f] + h % 3
+            j += 1
+    return out
+
+
+@jit
 def keep_triangles(vertices, faces, ids, groups):
     """:func:`raycaster.triangles.validate_triangles` after its checks: the faces worth keeping.
 

@@ -8,6 +8,7 @@ a message naming the file.
 from __future__ import annotations
 
 import io
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,7 @@ from .triangles import (
     loading_triangles,
     orient_to_normals,
     smooth_normals_of_parts,
+    speculate_edge_order,
     warm_kernels,
 )
 
@@ -212,17 +214,26 @@ def _load_mesh(path: Path, normals: str, where: str) -> TriangleSet:
         from .gltf import load_gltf_mesh
 
         return load_gltf_mesh(path, normals=normals, where=where)
-    parts, grouped = [], []
+    parts, grouped, orders = [], [], []
     for vertices, faces, file_normals, material, uv in _geometry_parts(path, where, plain):
-        keep, ids = _checked_triangles(vertices, faces, label)
+        # A large plain PLY (one part, whose normals are computed): its half-edges are
+        # sorted for the normals on the worker thread while the checks run here.
+        ahead: list = []
+        computes = normals == "smooth" or (normals == "auto" and not _fits(file_normals, vertices))
+        sort_ahead = plain is not None and computes and faces.shape[0] >= BACKGROUND_NORMALS_FROM
+        keep, ids = _checked_triangles(
+            vertices, faces, label, grouped=partial(_sort_ahead, ahead, faces) if sort_ahead else None
+        )
         grouped.append(ids)
-        if not keep.all():  # a clean file keeps every face: no 0.1-0.5 s copy of 5 M of them
+        all_kept = bool(keep.all())
+        if not all_kept:  # a clean file keeps every face: no 0.1-0.5 s copy of 5 M of them
             faces = faces[keep]
+        orders.append(partial(ahead[0], None if all_kept else keep) if ahead and ahead[0] else None)
         # Per corner, taken before the normals may merge vertices across a seam.
         corner_uv = None if uv is None else uv[faces]
         if normals == "flat":
             n = np.zeros_like(vertices)
-        elif normals == "auto" and file_normals is not None and file_normals.shape == vertices.shape:
+        elif normals == "auto" and _fits(file_normals, vertices):
             n = file_normals
             # Shaded by the file's normals, as in a mesh viewer, whatever the winding (docs/shading.md).
             faces = orient_to_normals(vertices, faces, n)
@@ -230,12 +241,14 @@ def _load_mesh(path: Path, normals: str, where: str) -> TriangleSet:
             n = None  # computed below, over every such part at once
         parts.append((vertices, faces, n, material, corner_uv))
     computed = [i for i, part in enumerate(parts) if part[2] is None]
+    # A single part's half-edge order, if sorted ahead (only then: several parts are smoothed as one).
+    order = orders[computed[0]] if len(computed) == 1 else None
     if computed and len(computed) == len(parts) and _in_background(parts):
         if sum(part[1].shape[0] for part in parts) == 0:
             raise SceneError(f"{where}: mesh file {path} has no triangles")
-        return loading_triangles(parts, grouped)
+        return loading_triangles(parts, grouped, order)
     smoothed = (
-        smooth_normals_of_parts([parts[i][:2] for i in computed], positions=[grouped[i] for i in computed])
+        smooth_normals_of_parts([parts[i][:2] for i in computed], positions=[grouped[i] for i in computed], order=order)
         if computed
         else []
     )
@@ -244,6 +257,15 @@ def _load_mesh(path: Path, normals: str, where: str) -> TriangleSet:
     if sum(part[1].shape[0] for part in parts) == 0:
         raise SceneError(f"{where}: mesh file {path} has no triangles")
     return assemble_triangles(parts, flat=normals == "flat")
+
+
+def _sort_ahead(out: list, faces: np.ndarray, ids: np.ndarray) -> None:
+    out.append(speculate_edge_order(faces, ids))
+
+
+def _fits(file_normals: np.ndarray | None, vertices: np.ndarray) -> bool:
+    """Whether the file gave a normal per vertex (``normals = "auto"`` then keeps them)."""
+    return file_normals is not None and file_normals.shape == vertices.shape
 
 
 #: From this many triangles up, a mesh's smooth normals are computed on a worker

@@ -84,7 +84,7 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _smooth_normals(
-    vertices: np.ndarray, faces: np.ndarray, *, positions: np.ndarray | None = None
+    vertices: np.ndarray, faces: np.ndarray, *, positions: np.ndarray | None = None, order=None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Vertex normals that average across soft edges and split at creases.
 
@@ -101,6 +101,9 @@ def _smooth_normals(
     faces : (F, 3) int
     positions : (V,) int, optional
         :func:`_positions` of ``vertices``, if the checks have already grouped them.
+    order : callable, optional
+        Returns ``kernels_numba.edge_order(faces, positions, ...)``, computed
+        ahead (:func:`speculate_edge_order`); the compiled path only.
 
     Returns
     -------
@@ -128,7 +131,7 @@ def _smooth_normals(
         # half-edges took a second): numpy's temporaries over 3 F corners were
         # most of a large load.
         faces, ids = np.ascontiguousarray(faces), np.ascontiguousarray(ids)
-        order = kern.edge_order(faces, ids, int(ids.max()) + 1)
+        order = kern.edge_order(faces, ids, int(ids.max()) + 1) if order is None else order()
         out_vertices, fan, normals = kern.crease_fans(np.ascontiguousarray(vertices), faces, ids, order, cos_crease)
         return out_vertices, fan.reshape(count, 3), normals
     pos = ids[faces]
@@ -168,7 +171,7 @@ def _smooth_normals(
 
 
 def smooth_normals_of_parts(
-    parts: list[tuple[np.ndarray, np.ndarray]], *, positions: list[np.ndarray] | None = None
+    parts: list[tuple[np.ndarray, np.ndarray]], *, positions: list[np.ndarray] | None = None, order=None
 ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """:func:`_smooth_normals` over the parts of one surface at once (OBJ material groups, glTF primitives).
 
@@ -177,9 +180,10 @@ def smooth_normals_of_parts(
     as ``(vertices, faces, normals)`` on vertices of its own, its faces in order.
     ``positions``, one :func:`_positions` array per part, spares a single part
     grouping its vertices again (several are grouped anew, across the parts).
+    ``order``: a single part's half-edge order, computed ahead (:func:`_smooth_normals`).
     """
     if len(parts) == 1:
-        return [_smooth_normals(*parts[0], positions=None if positions is None else positions[0])]
+        return [_smooth_normals(*parts[0], positions=None if positions is None else positions[0], order=order)]
     offsets = np.cumsum([0] + [v.shape[0] for v, _ in parts])
     vertices, faces, normals = _smooth_normals(
         np.vstack([v for v, _ in parts]), np.vstack([f + o for (_, f), o in zip(parts, offsets, strict=False)])
@@ -215,11 +219,14 @@ def validate_triangles(vertices: np.ndarray, faces: np.ndarray, where: str) -> n
     return _checked_triangles(vertices, faces, where)[0]
 
 
-def _checked_triangles(vertices: np.ndarray, faces: np.ndarray, where: str) -> tuple[np.ndarray, np.ndarray]:
+def _checked_triangles(
+    vertices: np.ndarray, faces: np.ndarray, where: str, *, grouped=None
+) -> tuple[np.ndarray, np.ndarray]:
     """:func:`validate_triangles`, and the :func:`_positions` of ``vertices`` it grouped them by.
 
     The smooth normals group the same positions; a 5 M-triangle mesh need not
-    pay for it twice.
+    pay for it twice. ``grouped(ids)``, if given, is called as soon as the
+    positions are grouped, before the degenerate and duplicate checks.
     """
     if vertices.ndim != 2 or vertices.shape[1] != 3:
         raise SceneError(f"{where}: vertices have shape {vertices.shape}, expected (n, 3)")
@@ -236,6 +243,8 @@ def _checked_triangles(vertices: np.ndarray, faces: np.ndarray, where: str) -> t
             f"but there are {vertices.shape[0]} vertices"
         )
     ids = _positions(vertices)
+    if grouped is not None:
+        grouped(ids)
     from . import kernels
 
     kern = kernels.get()
@@ -373,7 +382,56 @@ def _per_face(parts: list, flat: bool) -> dict:
     }
 
 
-def loading_triangles(parts: list, positions: list[np.ndarray]) -> LoadingTriangleSet:
+class _Later:
+    """``fn()`` run on the worker thread (:func:`_background`); :meth:`get` waits for its value or raises its error."""
+
+    def __init__(self, fn) -> None:
+        self._done = threading.Event()
+        self._value = self._error = None
+
+        def run() -> None:
+            try:
+                self._value = fn()
+            except BaseException as exc:  # raised by get, in the thread that wants the value
+                self._error = exc
+            finally:
+                self._done.set()
+
+        _background(run)
+
+    def get(self):
+        self._done.wait()
+        if self._error is not None:
+            raise self._error
+        return self._value
+
+
+def speculate_edge_order(faces: np.ndarray, ids: np.ndarray):
+    """Start sorting a mesh's half-edges for its smooth normals on the worker thread, before its checks.
+
+    The sort (``kernels_numba.edge_order``, 0.45 s at 5 M triangles) needs only
+    the faces and their position ids; the degenerate and duplicate checks
+    (0.3 s) run meanwhile on the calling thread. Returns ``order(keep)``, a
+    function that waits for the sort and gives the order of the kept faces'
+    half-edges, exactly what ``edge_order`` gives on ``faces[keep]``
+    (``kernels_numba.kept_order``), or None on the numpy path.
+    """
+    from . import kernels
+
+    kern = kernels.get()
+    if kern is None:
+        return None
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    later = _Later(lambda: kern.edge_order(faces, np.ascontiguousarray(ids), int(ids.max()) + 1))
+
+    def order(keep: np.ndarray | None):
+        full = later.get()
+        return full if keep is None else kern.kept_order(full, keep)
+
+    return order
+
+
+def loading_triangles(parts: list, positions: list[np.ndarray], order=None) -> LoadingTriangleSet:
     """:func:`assemble_triangles` of ``parts`` after :func:`smooth_normals_of_parts`, computed by the worker thread.
 
     Parameters
@@ -383,10 +441,12 @@ def loading_triangles(parts: list, positions: list[np.ndarray]) -> LoadingTriang
         every vertex used by a face.
     positions : list of (V,) int64
         :func:`_positions` of each part's vertices.
+    order : callable, optional
+        A single part's half-edge order, computed ahead (:func:`speculate_edge_order`).
     """
 
     def work():
-        smoothed = smooth_normals_of_parts([part[:2] for part in parts], positions=positions)
+        smoothed = smooth_normals_of_parts([part[:2] for part in parts], positions=positions, order=order)
         return _stacked([(v, f, n) for v, f, n in smoothed], own=True)
 
     # The worker starts first; the early triangles are made meanwhile, before anyone holds the set.

@@ -372,3 +372,55 @@ def test_unit_rows_is_numpys_normalisation_to_the_bit(monkeypatch):
     assert compiled.dtype == plain.dtype == np.float32
     np.testing.assert_array_equal(compiled, plain)
     np.testing.assert_array_equal(triangles._stacked([(n, np.zeros((0, 3), np.int64), n)])[2], stacked)
+
+
+@needs_numba
+def test_kept_order_is_the_edge_order_of_the_kept_faces():
+    """kernels_numba.kept_order (the order sorted ahead, before the checks, cut to the faces they keep)
+    against edge_order run on the kept faces: the same order exactly."""
+    kern = kernels.get()
+    rng = np.random.default_rng(21)
+    for trial in range(200):
+        n = int(rng.integers(3, 30))
+        faces = rng.integers(0, n, size=(int(rng.integers(1, 80)), 3)).astype(np.int64)
+        ids = rng.integers(0, max(1, n // 2), size=n).astype(np.int64)
+        groups = int(ids.max()) + 1
+        keep = rng.random(len(faces)) < [0.0, 0.5, 0.9, 1.0][trial % 4]
+        got = kern.kept_order(kern.edge_order(faces, ids, groups), keep)
+        np.testing.assert_array_equal(got, kern.edge_order(np.ascontiguousarray(faces[keep]), ids, groups))
+
+
+@needs_numba
+def test_sorting_ahead_gives_the_same_load_on_messy_meshes(tmp_path, monkeypatch):
+    """Plain PLYs full of what the checks drop, loaded with the half-edges sorted ahead and the normals
+    on the worker (threshold 0), and the whole load at once: the same triangle set, to the bit."""
+    rng = np.random.default_rng(4)
+    for k in range(40):
+        n = int(rng.integers(3, 25))
+        v = rng.integers(0, 3, size=(n, 3)).astype(float)
+        v[rng.random(v.shape) < 0.2] *= -0.0
+        f = rng.integers(0, n, size=(int(rng.integers(1, 60)), 3))
+        path = tmp_path / f"m{k}.ply"
+        path.write_bytes(_ply(v, f.tolist(), vertex_types=("f8", "f8", "f8")))
+        results = []
+        for on in (True, False):
+            _background(monkeypatch, on)
+            calls: list = []
+
+            def counted(*args, calls=calls):
+                calls.append(1)
+                return triangles.speculate_edge_order(*args)
+
+            monkeypatch.setattr(meshes, "speculate_edge_order", counted)
+            try:
+                results.append(meshes.load_mesh(path))
+            except raycaster.SceneError as exc:  # every face dropped: the same message either way
+                results.append(str(exc))
+            assert bool(calls) == on
+        if isinstance(results[0], str) or isinstance(results[1], str):
+            assert results[0] == results[1] and "has no triangles" in results[0]
+            continue
+        for name in ("vertices", "faces", "normals", "part"):
+            a, b = (getattr(r, name) for r in results)
+            assert a.dtype == b.dtype, name
+            np.testing.assert_array_equal(a, b, err_msg=name)
