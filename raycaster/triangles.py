@@ -12,8 +12,10 @@ imports the other for it.)
 from __future__ import annotations
 
 import dataclasses
+import os
 import queue
 import threading
+import weakref
 
 import numpy as np
 
@@ -386,18 +388,23 @@ class _Later:
     """``fn()`` run on the worker thread (:func:`_background`); :meth:`get` waits for its value or raises its error."""
 
     def __init__(self, fn) -> None:
-        self._done = threading.Event()
+        self._fn = fn
         self._value = self._error = None
+        self._submit()
 
-        def run() -> None:
-            try:
-                self._value = fn()
-            except BaseException as exc:  # raised by get, in the thread that wants the value
-                self._error = exc
-            finally:
-                self._done.set()
+    def _submit(self) -> None:
+        self._done = threading.Event()
+        _track(self)
+        _background(self._run)
 
-        _background(run)
+    def _run(self) -> None:
+        try:
+            self._value = self._fn()
+        except BaseException as exc:  # raised by get, in the thread that wants the value
+            self._error = exc
+        finally:
+            self._done.set()  # first: a child forked from here on does not run it again
+            _untrack(self)
 
     def get(self):
         self._done.wait()
@@ -503,6 +510,35 @@ def _warm() -> None:
 _jobs: queue.SimpleQueue = queue.SimpleQueue()
 _worker_lock = threading.Lock()
 _worker: threading.Thread | None = None
+#: Jobs submitted and not finished (a LoadingTriangleSet, a _Later), by id, weakly: a
+#: forked child has no worker thread, so it runs them again on one of its own (_after_fork).
+_unfinished: dict[int, weakref.ref] = {}
+
+
+def _track(job) -> None:
+    key = id(job)
+    _unfinished[key] = weakref.ref(job, lambda ref: _unfinished.get(key) is ref and _unfinished.pop(key, None))
+
+
+def _untrack(job) -> None:
+    ref = _unfinished.get(id(job))
+    if ref is not None and ref() is job:
+        _unfinished.pop(id(job), None)
+
+
+def _after_fork() -> None:
+    """In a forked child: a new queue and worker (the parent's thread is not there), and every job
+    the parent had not finished submitted again, so that nothing in the child waits for it forever."""
+    global _jobs, _worker, _worker_lock
+    _jobs, _worker, _worker_lock = queue.SimpleQueue(), None, threading.Lock()
+    for ref in list(_unfinished.values()):
+        job = ref()
+        if job is not None and not job._done.is_set():
+            job._submit()
+
+
+if hasattr(os, "register_at_fork"):  # not on Windows
+    os.register_at_fork(after_in_child=_after_fork)
 
 
 def _background(job) -> None:
@@ -577,18 +613,26 @@ class LoadingTriangleSet(TriangleSet):
         self._assigned = 0  # how many times vertices, faces or normals were assigned
         self._keyed = False  # a cache key was taken while loading (geometry.shape_key)
         self._pending = True  # not waited for yet
-        self._done = threading.Event()
-        _background(lambda: self._run(work))
+        self._work = work
+        self._submit()
 
-    def _run(self, work) -> None:
+    def _submit(self) -> None:
+        self._done = threading.Event()
+        self._lock = threading.Lock()  # afresh in a forked child too, where another thread may have held it
+        _track(self)
+        _background(self._run)
+
+    def _run(self) -> None:
         try:
             # errstate is per thread: the loader's (no overflow warnings ahead of its own messages) is wanted here too.
             with np.errstate(over="ignore", invalid="ignore"):
-                self._result = work()
+                self._result = self._work()
         except BaseException as exc:  # handed to whoever reads the arrays
             self._error = exc
         finally:
-            self._done.set()
+            self._done.set()  # first: a child forked from here on does not run it again
+            _untrack(self)
+            self._work = None  # what it holds (the parts before the split) is not needed any more
 
     def _wait(self) -> None:
         if not self._pending and self._error is None:
@@ -639,6 +683,14 @@ class LoadingTriangleSet(TriangleSet):
             elif not self._keyed:
                 return None  # waited for before any key was taken: an ordinary set
             return ("loading", id(self))
+
+    def __repr__(self) -> str:
+        # Without waiting: a traceback or a debugger shows the set while the worker is busy (or after it failed).
+        if self._error is not None:
+            return f"LoadingTriangleSet(<the normals failed: {self._error!r}>)"
+        if self._pending and not self._done.is_set():
+            return f"LoadingTriangleSet(<{len(self.part)} triangles, normals still being computed>)"
+        return super().__repr__()
 
     def __reduce__(self):
         self._wait()

@@ -424,3 +424,47 @@ def test_sorting_ahead_gives_the_same_load_on_messy_meshes(tmp_path, monkeypatch
             a, b = (getattr(r, name) for r in results)
             assert a.dtype == b.dtype, name
             np.testing.assert_array_equal(a, b, err_msg=name)
+
+
+@needs_numba
+@pytest.mark.skipif(not hasattr(__import__("os"), "fork"), reason="no fork on this platform")
+def test_a_forked_child_gets_its_normals_too(tmp_path, monkeypatch):
+    """A child forked while the worker thread is busy has no such thread: its own computes what the parent's had
+    not finished, so reading the normals there gives the synchronous load's, instead of waiting forever."""
+    import os
+
+    _background(monkeypatch, True)
+    path = _creased_meshes(tmp_path)[1]
+    gate = __import__("threading").Event()
+    triangles._background(gate.wait)  # the parent's worker is held up: the load below is still queued at the fork
+    late = meshes.load_mesh(path)
+    assert late.loading and not late._done.is_set()
+    expect = tmp_path / "expect.npy"
+    _background(monkeypatch, False)
+    np.save(expect, meshes.load_mesh(path).normals)
+    pid = os.fork()
+    if pid == 0:  # the child: exit status 0 only if its normals are the synchronous load's
+        ok = False
+        try:
+            ok = np.array_equal(late.normals, np.load(expect))
+        finally:
+            os._exit(0 if ok else 1)
+    gate.set()
+    _, status = os.waitpid(pid, 0)
+    assert os.WEXITSTATUS(status) == 0
+    np.testing.assert_array_equal(late.normals, np.load(expect))  # and the parent's own, once its worker is free
+
+
+@needs_numba
+def test_repr_does_not_wait(tmp_path, monkeypatch):
+    """A traceback shows the set while the worker is held up, instead of hanging on it."""
+    _background(monkeypatch, True)
+    gate = __import__("threading").Event()
+    triangles._background(gate.wait)
+    late = meshes.load_mesh(_creased_meshes(tmp_path)[1])
+    try:
+        assert "still being computed" in repr(late)
+    finally:
+        gate.set()
+    late.normals  # noqa: B018 (waits)
+    assert "normals=array(" in repr(late)  # once done, the dataclass's own
