@@ -22,6 +22,8 @@ kernels do each stage in one loop that keeps a lane's values in registers:
   (:func:`raycaster.triangles._smooth_normals`), with ``edge_order``, its sort;
   ``position_ids`` and ``keep_triangles``, the grouping of vertex positions and
   the degenerate and duplicate triangle checks (:func:`raycaster.triangles.validate_triangles`);
+  ``kept_order``, the sort done ahead of the checks cut to the faces they keep;
+  ``unit_rows``, normals normalised in one pass;
   ``orient_to_normals``, a mesh's triangles turned to agree with its file normals.
 
 The loops themselves are in :mod:`raycaster.kernels_numba`.
