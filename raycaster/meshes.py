@@ -24,7 +24,6 @@ from .triangles import (
     orient_to_normals,
     smooth_normals_of_parts,
     speculate_edge_order,
-    warm_kernels,
 )
 
 _EYE = np.eye(4)
@@ -199,7 +198,6 @@ def load_mesh(path: Path, *, normals: str = "auto", where: str = "mesh") -> Tria
 
 def _load_mesh(path: Path, normals: str, where: str) -> TriangleSet:
     label = f"{where}: {path}"
-    warm_kernels()  # numba's import and the kernels' loading, on the worker, while the file is read
     data = check_mesh_file(path, where)  # counts, indices, truncation: before trimesh guesses
     # The bytes just checked, parsed by numpy instead of trimesh if the PLY is plain.
     plain = read_plain_ply(data) if data is not None and path.suffix.lower() == ".ply" else None

@@ -469,44 +469,6 @@ def loading_triangles(parts: list, positions: list[np.ndarray], order=None) -> L
     return loading
 
 
-def warm_kernels() -> None:
-    """Import numba and load the mesh kernels (from numba's disk cache) on the worker thread, ahead of their first use.
-
-    About 0.45 s of a process (numba's import 0.17 s, loading the cached
-    kernels 0.26-0.33 s), done while :func:`raycaster.meshes.load_mesh` checks
-    and reads the file (I/O and numpy copies, which let go of the GIL). A call
-    that needs a kernel first waits for the import lock or numba's compiler
-    lock, as it would for the load itself. Nothing happens when the compiled
-    path is off, or on later calls.
-    """
-    global _warmed
-    from . import kernels
-
-    if _warmed or not kernels.enabled():
-        return
-    _warmed = True
-    _background(_warm)
-
-
-_warmed = False
-
-
-def _warm() -> None:
-    from . import kernels
-
-    kern = kernels.get()
-    if kern is None:
-        return
-    # The argument types of the real calls, so that these load the very specialisations they use.
-    v, f = np.eye(4, 3), np.array([[0, 1, 2], [0, 2, 3], [0, 3, 1], [1, 3, 2]], np.int64)
-    ids, groups = kern.position_ids(v)
-    kern.keep_triangles(v, f, ids, groups)
-    order = kern.edge_order(f, ids, groups)
-    n = kern.crease_fans(v, f, ids, order, 0.5)[2]
-    kern.unit_rows(n, n)
-    kern.unit_rows(n, np.empty(n.shape, np.float32))
-
-
 _jobs: queue.SimpleQueue = queue.SimpleQueue()
 _worker_lock = threading.Lock()
 _worker: threading.Thread | None = None
