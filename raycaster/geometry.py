@@ -42,7 +42,7 @@ from .scene import Scene, SceneObject, object_tolerance
 from .shapes import CURVED, Mesh, Shape, TriangleSet
 from .textures import FILTER_CHOICES, has_maps
 from .transform import transform_normals, transform_points
-from .triangles import _corner_uv
+from .triangles import LoadingTriangleSet, _corner_uv
 
 
 @dataclass
@@ -152,6 +152,13 @@ def shape_key(shape: Shape) -> tuple:
         tris = shape.triangles
         if tris is None:
             return ("mesh", id(shape), None)
+        token = tris.cache_token() if isinstance(tris, LoadingTriangleSet) else None
+        if token is not None:
+            # Still computing its normals, or holding what it computed: keyed without waiting for them.
+            others = (tris.part, tris.face_material, tris.uv)
+            for a in others:
+                _freeze(a)
+            return ("mesh", id(shape), id(tris), token, *(id(a) for a in others), bool(tris.flat))
         arrays = (tris.vertices, tris.faces, tris.normals, tris.part, tris.face_material, tris.uv)
         for a in arrays:
             _freeze(a)
@@ -195,6 +202,7 @@ def fits_float32(tris: TriangleSet) -> bool:
     ``auto`` then takes the embreex backend, whose BVH is in the eye's frame and
     keeps what is near the eye precise.
     """
+    tris = tris.positions()  # the same triangles (a mesh computing its normals: without waiting)
     v = tris.vertices
     if len(v) == 0 or len(tris.faces) == 0:
         return True
@@ -327,6 +335,10 @@ class SceneCache:
         placed = tuple((tk, obj.transform.tobytes()) for tk, obj in zip(tess_keys, scene.objects, strict=True))
         tables = (tuple(scene.materials), tuple((o.normals, o.material, o.uses_exact_surface) for o in scene.objects))
         key = (placed, tables)
+        # The embree backend's BVHs first: they need only the triangles' positions,
+        # so that a mesh's normals, still being computed (triangles.LoadingTriangleSet),
+        # finish while they build; the per-triangle arrays below wait for them.
+        placed_accel = None if flattened else self._place(scene, tess_keys, tris_list, origin, options)
         geom = self._geometry
         if geom is None or geom.key != key:
             old = geom
@@ -340,7 +352,7 @@ class SceneCache:
                 geom.accel = _build_accel(scene, geom, origin, options)
                 geom.accel_key = accel_key
         else:
-            geom.accel = self._place(scene, tess_keys, tris_list, origin, options)
+            geom.accel = placed_accel
             geom.accel_key = ("embree",)
         self._geometry = geom
 
@@ -387,6 +399,10 @@ class SceneCache:
 
         shapes, live = [], set()
         for tk, tris in zip(tess_keys, tris_list, strict=True):
+            # Where the triangles are is all a BVH needs: a mesh still computing
+            # its normals gives it the vertices before the split (the same
+            # triangles, in the same order), and the normals finish meanwhile.
+            tris = tris.positions()
             quality = embree.build_quality(options.build_quality, int(tris.faces.shape[0]))
             skey = (tk, options.robust, quality)
             live.add(skey)
@@ -478,6 +494,15 @@ def _world_normals(transform: np.ndarray, normals: np.ndarray) -> np.ndarray:
     is skipped (it is exact: ``n @ I == n``) and whose normalisation is kept."""
     if np.array_equal(transform[:3, :3], np.eye(3)):
         n = np.asarray(normals, np.float64)
+        from . import kernels
+
+        kern = kernels.get()
+        if kern is not None and n.ndim == 2 and n.shape[1] == 3 and n.flags.c_contiguous:
+            # The lines below in one pass, writing the float32 directly (kernels_numba.unit_rows):
+            # 0.33 s of temporaries at 2.6 M vertices.
+            out = np.empty(n.shape, np.float32)
+            kern.unit_rows(n, out)
+            return out
         length = np.linalg.norm(n, axis=-1, keepdims=True)
         return np.divide(n, length, out=np.zeros_like(n), where=length > 0).astype(np.float32)
     return transform_normals(transform, normals).astype(np.float32)

@@ -1319,7 +1319,7 @@ def _root(parent, i):
 
 
 @jit
-def crease_fans(vertices, faces, pos, order, cos_crease):
+def crease_fans(vertices, faces, ids, order, cos_crease):
     """:func:`raycaster.triangles._smooth_normals` after its sort, in one pass per step.
 
     Transcribes the numpy code line for line, without its temporaries (each a
@@ -1334,8 +1334,10 @@ def crease_fans(vertices, faces, pos, order, cos_crease):
     ----------
     vertices : (V, 3) float64
     faces : (F, 3) int64
-    pos : (F, 3) int64
-        The position id of each corner (:func:`raycaster.triangles._positions`).
+    ids : (V,) int64
+        The position id of each vertex (:func:`raycaster.triangles._positions`);
+        a corner's is ``ids[faces[f, k]]``, read where it is needed (an (F, 3)
+        gather of them was 0.3 s of fresh memory at 5 M triangles).
     order : (3 F,) int64
         The half-edges (edge k of face f is ``3 f + k``, from corner k to k + 1)
         sorted stably by (lower, higher) position id of their ends.
@@ -1364,8 +1366,8 @@ def crease_fans(vertices, faces, pos, order, cos_crease):
     for i in range(corners - 1):
         h, g = order[i], order[i + 1]
         fh, kh, fg, kg = h // 3, h % 3, g // 3, g % 3
-        ah, bh = pos[fh, kh], pos[fh, (kh + 1) % 3]
-        ag, bg = pos[fg, kg], pos[fg, (kg + 1) % 3]
+        ah, bh = ids[faces[fh, kh]], ids[faces[fh, (kh + 1) % 3]]
+        ag, bg = ids[faces[fg, kg]], ids[faces[fg, (kg + 1) % 3]]
         if min(ah, bh) != min(ag, bg) or max(ah, bh) != max(ag, bg):
             continue
         dot = face_n[fh, 0] * face_n[fg, 0] + face_n[fh, 1] * face_n[fg, 1] + face_n[fh, 2] * face_n[fg, 2]
@@ -1425,7 +1427,7 @@ def _mix(h):
 
 
 @jit
-def position_ids(values, bits):
+def position_ids(vertices):
     """:func:`raycaster.triangles._positions` by hashing instead of sorting.
 
     The same partition of the rows as ``triangles._row_groups`` (rows equal as
@@ -1433,13 +1435,15 @@ def position_ids(values, bits):
     of in sorted order, which no caller depends on: a lexsort of 2.6 M rows
     took about a second, one pass through an open-addressed table a tenth of it.
 
+    Rows are hashed by the bits of their coordinates plus 0.0 (which turns
+    -0.0 into 0.0, so that equal numbers have equal bits) and compared as
+    numbers, so 0.0 and -0.0 are one position; a row with a NaN equals
+    nothing. (An earlier version took the rows plus 0.0 as an array: 0.15 s
+    of fresh memory at 2.6 M vertices.)
+
     Parameters
     ----------
-    values : (V, 3) float64
-        The positions plus 0.0, which turns -0.0 into 0.0, so that equal bits
-        mean equal numbers.
-    bits : (V, 3) int64
-        ``values`` viewed as integers, the hash keys.
+    vertices : (V, 3) float64
 
     Returns
     -------
@@ -1447,20 +1451,24 @@ def position_ids(values, bits):
     groups : int
         How many distinct positions (ids run from 0 to ``groups - 1``).
     """
-    n = values.shape[0]
+    n = vertices.shape[0]
     size = 16
     while size < 2 * n:  # at most half full, so probes stay short
         size *= 2
     mask = np.uint64(size - 1)
     table = np.full(size, -1, np.int64)
     ids = np.empty(n, np.int64)
+    scratch = np.empty(3, np.float64)
+    bits = scratch.view(np.int64)  # a row's coordinates' bits, through one small array
     groups = 0
     for i in range(n):
-        if values[i, 0] != values[i, 0] or values[i, 1] != values[i, 1] or values[i, 2] != values[i, 2]:
+        x, y, z = vertices[i, 0], vertices[i, 1], vertices[i, 2]
+        if x != x or y != y or z != z:
             ids[i] = groups  # NaN equals nothing, itself included, as in the sort
             groups += 1
             continue
-        b0, b1, b2 = bits[i, 0], bits[i, 1], bits[i, 2]
+        scratch[0], scratch[1], scratch[2] = x + 0.0, y + 0.0, z + 0.0
+        b0, b1, b2 = bits[0], bits[1], bits[2]
         h = _mix(np.uint64(b0) + _GOLDEN)
         h = _mix(h ^ np.uint64(b1))
         h = _mix(h ^ np.uint64(b2))
@@ -1472,7 +1480,7 @@ def position_ids(values, bits):
                 ids[i] = groups
                 groups += 1
                 break
-            if bits[j, 0] == b0 and bits[j, 1] == b1 and bits[j, 2] == b2:
+            if vertices[j, 0] == x and vertices[j, 1] == y and vertices[j, 2] == z:
                 ids[i] = ids[j]
                 break
             slot = (slot + 1) & (size - 1)
@@ -1539,8 +1547,8 @@ def lexsort2(lo, hi, buckets):
 
 
 @jit
-def edge_order(pos, groups):
-    """The half-edges of ``pos`` sorted as :func:`raycaster.triangles._smooth_normals` sorts them.
+def edge_order(faces, ids, groups):
+    """The half-edges of ``faces`` sorted as :func:`raycaster.triangles._smooth_normals` sorts them.
 
     Edge k of face f (half-edge ``3 f + k``) runs from corner k to corner k + 1;
     the order is ``np.lexsort((hi, lo))`` of the lower and higher position id of
@@ -1548,18 +1556,54 @@ def edge_order(pos, groups):
 
     Parameters
     ----------
-    pos : (F, 3) int64
-        The position id of each corner, each in ``[0, groups)``.
+    faces : (F, 3) int64
+    ids : (V,) int64
+        The position id of each vertex, each in ``[0, groups)``.
     groups : int
     """
-    count = pos.shape[0]
+    count = faces.shape[0]
     lo = np.empty(3 * count, np.int64)
     hi = np.empty(3 * count, np.int64)
     for f in range(count):
         for k in range(3):
-            a, b = pos[f, k], pos[f, (k + 1) % 3]
+            a, b = ids[faces[f, k]], ids[faces[f, (k + 1) % 3]]
             lo[3 * f + k], hi[3 * f + k] = min(a, b), max(a, b)
     return lexsort2(lo, hi, groups)
+
+
+@jit
+def kept_order(order, keep):
+    """:func:`edge_order` of ``faces[keep]``, from :func:`edge_order` of all the ``faces``.
+
+    The sort is stable, so dropping the half-edges of the faces not kept leaves
+    the others in the order a sort of them alone gives; each is renumbered to
+    its face's place among the kept ones.
+
+    Parameters
+    ----------
+    order : (3 F,) int64
+    keep : (F,) bool
+
+    Returns
+    -------
+    (3 K,) int64
+        K the number of faces kept.
+    """
+    count = keep.shape[0]
+    place = np.empty(count, np.int64)
+    kept = 0
+    for f in range(count):
+        place[f] = kept
+        kept += 1 if keep[f] else 0
+    out = np.empty(3 * kept, np.int64)
+    j = 0
+    for i in range(order.shape[0]):
+        h = order[i]
+        f = h // 3
+        if keep[f]:
+            out[j] = 3 * place[f] + h % 3
+            j += 1
+    return out
 
 
 @jit
@@ -1648,3 +1692,28 @@ def orient_to_normals(vertices, faces, normals, out):
         else:
             out[f, 1], out[f, 2] = b, c
     return turned
+
+
+@jit
+def unit_rows(n, out):
+    """``out`` = the rows of ``n`` divided by their length, zero where it is not positive (or is NaN).
+
+    :func:`raycaster.triangles._stacked`'s ``np.divide(n, np.linalg.norm(n, axis=1,
+    keepdims=True), where=length > 0)`` to the bit (numpy sums a row's three
+    squares left to right, ``(x x + y y) + z z``, as here;
+    ``tests/test_big_mesh.py`` holds the two equal), in one pass and with no
+    temporaries; ``out`` may be ``n`` itself, or float32 (each quotient
+    rounded once, as ``astype`` rounds it: :func:`raycaster.geometry._world_normals`).
+
+    Parameters
+    ----------
+    n : (V, 3) float64
+    out : (V, 3) float64 or float32
+    """
+    for i in range(n.shape[0]):
+        x, y, z = n[i, 0], n[i, 1], n[i, 2]
+        length = math.sqrt(x * x + y * y + z * z)
+        if length > 0:
+            out[i, 0], out[i, 1], out[i, 2] = x / length, y / length, z / length
+        else:
+            out[i, 0], out[i, 1], out[i, 2] = 0.0, 0.0, 0.0

@@ -8,15 +8,23 @@ a message naming the file.
 from __future__ import annotations
 
 import io
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 from .errors import SceneError
-from .meshcheck import check_mesh_file
+from .meshcheck import check_mesh_file, read_plain_ply
 from .shapes import TriangleSet
 from .transform import transform_normals, transform_points
-from .triangles import _checked_triangles, assemble_triangles, orient_to_normals, smooth_normals_of_parts
+from .triangles import (
+    _checked_triangles,
+    assemble_triangles,
+    loading_triangles,
+    orient_to_normals,
+    smooth_normals_of_parts,
+    speculate_edge_order,
+)
 
 _EYE = np.eye(4)
 
@@ -85,14 +93,21 @@ def _ascii_stl_renamed(path: Path, where: str) -> bytes | None:
     return re.sub(rb"(?im)^([ \t]*solid)(?=[ \t\r\n]|$)[^\n]*", lambda m: m.group(1) + b" s%d" % next(number), data)
 
 
-def _geometry_parts(path: Path, where: str):
+def _geometry_parts(path: Path, where: str, plain: tuple | None = None):
     """Yield ``(vertices, faces, normals, material, uv)`` per geometry, in world space of the file.
 
     ``normals`` and ``material`` are None where the file has none.
 
     ``uv``: (V, 2) texture coordinates per vertex, where the file has them
     (trimesh splits an OBJ's vertices at texture seams, one per ``v/vt`` pair).
+
+    ``plain``: ``(vertices, faces)`` of a plain binary PLY (positions and
+    triangles only), read already with numpy (:func:`~raycaster.meshcheck.read_plain_ply`),
+    the same arrays trimesh gives; then trimesh is not imported.
     """
+    if plain is not None:
+        yield plain[0], plain[1], None, None, None
+        return
     import trimesh
 
     from .textures import TextureCache
@@ -183,7 +198,10 @@ def load_mesh(path: Path, *, normals: str = "auto", where: str = "mesh") -> Tria
 
 def _load_mesh(path: Path, normals: str, where: str) -> TriangleSet:
     label = f"{where}: {path}"
-    check_mesh_file(path, where)  # counts, indices, truncation: before trimesh guesses
+    data = check_mesh_file(path, where)  # counts, indices, truncation: before trimesh guesses
+    # The bytes just checked, parsed by numpy instead of trimesh if the PLY is plain.
+    plain = read_plain_ply(data) if data is not None and path.suffix.lower() == ".ply" else None
+    del data
     if not path.is_file():
         raise SceneError(f"{where}: mesh file {path} does not exist")
     if path.suffix.lower() not in MESH_SUFFIXES:
@@ -194,17 +212,26 @@ def _load_mesh(path: Path, normals: str, where: str) -> TriangleSet:
         from .gltf import load_gltf_mesh
 
         return load_gltf_mesh(path, normals=normals, where=where)
-    parts, grouped = [], []
-    for vertices, faces, file_normals, material, uv in _geometry_parts(path, where):
-        keep, ids = _checked_triangles(vertices, faces, label)
+    parts, grouped, orders = [], [], []
+    for vertices, faces, file_normals, material, uv in _geometry_parts(path, where, plain):
+        # A large plain PLY (one part, whose normals are computed): its half-edges are
+        # sorted for the normals on the worker thread while the checks run here.
+        ahead: list = []
+        computes = normals == "smooth" or (normals == "auto" and not _fits(file_normals, vertices))
+        sort_ahead = plain is not None and computes and faces.shape[0] >= BACKGROUND_NORMALS_FROM
+        keep, ids = _checked_triangles(
+            vertices, faces, label, grouped=partial(_sort_ahead, ahead, faces) if sort_ahead else None
+        )
         grouped.append(ids)
-        if not keep.all():  # a clean file keeps every face: no 0.1-0.5 s copy of 5 M of them
+        all_kept = bool(keep.all())
+        if not all_kept:  # a clean file keeps every face: no 0.1-0.5 s copy of 5 M of them
             faces = faces[keep]
+        orders.append(partial(ahead[0], None if all_kept else keep) if ahead and ahead[0] else None)
         # Per corner, taken before the normals may merge vertices across a seam.
         corner_uv = None if uv is None else uv[faces]
         if normals == "flat":
             n = np.zeros_like(vertices)
-        elif normals == "auto" and file_normals is not None and file_normals.shape == vertices.shape:
+        elif normals == "auto" and _fits(file_normals, vertices):
             n = file_normals
             # Shaded by the file's normals, as in a mesh viewer, whatever the winding (docs/shading.md).
             faces = orient_to_normals(vertices, faces, n)
@@ -212,8 +239,14 @@ def _load_mesh(path: Path, normals: str, where: str) -> TriangleSet:
             n = None  # computed below, over every such part at once
         parts.append((vertices, faces, n, material, corner_uv))
     computed = [i for i, part in enumerate(parts) if part[2] is None]
+    # A single part's half-edge order, if sorted ahead (only then: several parts are smoothed as one).
+    order = orders[computed[0]] if len(computed) == 1 else None
+    if computed and len(computed) == len(parts) and _in_background(parts):
+        if sum(part[1].shape[0] for part in parts) == 0:
+            raise SceneError(f"{where}: mesh file {path} has no triangles")
+        return loading_triangles(parts, grouped, order)
     smoothed = (
-        smooth_normals_of_parts([parts[i][:2] for i in computed], positions=[grouped[i] for i in computed])
+        smooth_normals_of_parts([parts[i][:2] for i in computed], positions=[grouped[i] for i in computed], order=order)
         if computed
         else []
     )
@@ -222,6 +255,41 @@ def _load_mesh(path: Path, normals: str, where: str) -> TriangleSet:
     if sum(part[1].shape[0] for part in parts) == 0:
         raise SceneError(f"{where}: mesh file {path} has no triangles")
     return assemble_triangles(parts, flat=normals == "flat")
+
+
+def _sort_ahead(out: list, faces: np.ndarray, ids: np.ndarray) -> None:
+    out.append(speculate_edge_order(faces, ids))
+
+
+def _fits(file_normals: np.ndarray | None, vertices: np.ndarray) -> bool:
+    """Whether the file gave a normal per vertex (``normals = "auto"`` then keeps them)."""
+    return file_normals is not None and file_normals.shape == vertices.shape
+
+
+#: From this many triangles up, a mesh's smooth normals are computed on a worker
+#: thread while the renderer builds its BVH (:class:`~raycaster.triangles.LoadingTriangleSet`);
+#: below it they take under 0.05 s, and the load waits for them.
+BACKGROUND_NORMALS_FROM = 200_000
+
+
+def _in_background(parts: list) -> bool:
+    """Whether the smooth normals of ``parts`` may be left to the worker thread.
+
+    Only on the compiled path (the wait is then short, and numba's kernels let
+    go of the GIL), for a large mesh, and when every vertex is used by a face:
+    then the vertices before the split have the box of those after it, which
+    the BVH and the bounds read meanwhile (:meth:`~raycaster.shapes.TriangleSet.positions`).
+    """
+    from . import kernels
+
+    if sum(part[1].shape[0] for part in parts) < BACKGROUND_NORMALS_FROM or kernels.get() is None:
+        return False
+    for vertices, faces, *_ in parts:
+        used = np.zeros(vertices.shape[0], bool)
+        used[faces] = True
+        if not used.all():
+            return False
+    return True
 
 
 def referenced_files(path: Path):

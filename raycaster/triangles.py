@@ -11,6 +11,12 @@ imports the other for it.)
 
 from __future__ import annotations
 
+import dataclasses
+import os
+import queue
+import threading
+import weakref
+
 import numpy as np
 
 from .errors import SceneError
@@ -64,10 +70,8 @@ def _positions(vertices: np.ndarray) -> np.ndarray:
     vertices = np.asarray(vertices).reshape(-1, 3)
     kern = kernels.get()
     if kern is not None:
-        # float64 holds float32 and int32 coordinates exactly, so rows equal as
-        # numbers stay equal; + 0.0 turns -0.0 into 0.0, so equal numbers have equal bits.
-        values = np.ascontiguousarray(vertices, dtype=np.float64) + 0.0
-        return kern.position_ids(values, values.view(np.int64))[0]
+        # float64 holds float32 and int32 coordinates exactly, so rows equal as numbers stay equal.
+        return kern.position_ids(np.ascontiguousarray(vertices, dtype=np.float64))[0]
     return _row_groups(vertices)[0]
 
 
@@ -82,7 +86,7 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _smooth_normals(
-    vertices: np.ndarray, faces: np.ndarray, *, positions: np.ndarray | None = None
+    vertices: np.ndarray, faces: np.ndarray, *, positions: np.ndarray | None = None, order=None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Vertex normals that average across soft edges and split at creases.
 
@@ -99,6 +103,9 @@ def _smooth_normals(
     faces : (F, 3) int
     positions : (V,) int, optional
         :func:`_positions` of ``vertices``, if the checks have already grouped them.
+    order : callable, optional
+        Returns ``kernels_numba.edge_order(faces, positions, ...)``, computed
+        ahead (:func:`speculate_edge_order`); the compiled path only.
 
     Returns
     -------
@@ -116,7 +123,6 @@ def _smooth_normals(
     # Edge k of a face runs from its corner k to corner k + 1, between two
     # positions; sorted by them (stably), the faces on one edge are neighbours.
     ids = _positions(vertices) if positions is None else np.asarray(positions, dtype=np.int64)
-    pos = ids[faces]
     cos_crease = float(np.cos(np.radians(CREASE_ANGLE_DEG)))
     from . import kernels
 
@@ -126,12 +132,11 @@ def _smooth_normals(
         # sort done by buckets (kernels_numba.edge_order; np.lexsort of 15.7 M
         # half-edges took a second): numpy's temporaries over 3 F corners were
         # most of a large load.
-        pos = np.ascontiguousarray(pos)
-        order = kern.edge_order(pos, int(ids.max()) + 1)
-        out_vertices, fan, normals = kern.crease_fans(
-            np.ascontiguousarray(vertices), np.ascontiguousarray(faces), pos, order, cos_crease
-        )
+        faces, ids = np.ascontiguousarray(faces), np.ascontiguousarray(ids)
+        order = kern.edge_order(faces, ids, int(ids.max()) + 1) if order is None else order()
+        out_vertices, fan, normals = kern.crease_fans(np.ascontiguousarray(vertices), faces, ids, order, cos_crease)
         return out_vertices, fan.reshape(count, 3), normals
+    pos = ids[faces]
     a, b = pos, np.roll(pos, -1, axis=1)
     swap = a > b
     lo, hi = np.where(swap, b, a).ravel(), np.where(swap, a, b).ravel()
@@ -168,7 +173,7 @@ def _smooth_normals(
 
 
 def smooth_normals_of_parts(
-    parts: list[tuple[np.ndarray, np.ndarray]], *, positions: list[np.ndarray] | None = None
+    parts: list[tuple[np.ndarray, np.ndarray]], *, positions: list[np.ndarray] | None = None, order=None
 ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """:func:`_smooth_normals` over the parts of one surface at once (OBJ material groups, glTF primitives).
 
@@ -177,9 +182,10 @@ def smooth_normals_of_parts(
     as ``(vertices, faces, normals)`` on vertices of its own, its faces in order.
     ``positions``, one :func:`_positions` array per part, spares a single part
     grouping its vertices again (several are grouped anew, across the parts).
+    ``order``: a single part's half-edge order, computed ahead (:func:`_smooth_normals`).
     """
     if len(parts) == 1:
-        return [_smooth_normals(*parts[0], positions=None if positions is None else positions[0])]
+        return [_smooth_normals(*parts[0], positions=None if positions is None else positions[0], order=order)]
     offsets = np.cumsum([0] + [v.shape[0] for v, _ in parts])
     vertices, faces, normals = _smooth_normals(
         np.vstack([v for v, _ in parts]), np.vstack([f + o for (_, f), o in zip(parts, offsets, strict=False)])
@@ -215,11 +221,14 @@ def validate_triangles(vertices: np.ndarray, faces: np.ndarray, where: str) -> n
     return _checked_triangles(vertices, faces, where)[0]
 
 
-def _checked_triangles(vertices: np.ndarray, faces: np.ndarray, where: str) -> tuple[np.ndarray, np.ndarray]:
+def _checked_triangles(
+    vertices: np.ndarray, faces: np.ndarray, where: str, *, grouped=None
+) -> tuple[np.ndarray, np.ndarray]:
     """:func:`validate_triangles`, and the :func:`_positions` of ``vertices`` it grouped them by.
 
     The smooth normals group the same positions; a 5 M-triangle mesh need not
-    pay for it twice.
+    pay for it twice. ``grouped(ids)``, if given, is called as soon as the
+    positions are grouped, before the degenerate and duplicate checks.
     """
     if vertices.ndim != 2 or vertices.shape[1] != 3:
         raise SceneError(f"{where}: vertices have shape {vertices.shape}, expected (n, 3)")
@@ -236,6 +245,8 @@ def _checked_triangles(vertices: np.ndarray, faces: np.ndarray, where: str) -> t
             f"but there are {vertices.shape[0]} vertices"
         )
     ids = _positions(vertices)
+    if grouped is not None:
+        grouped(ids)
     from . import kernels
 
     kern = kernels.get()
@@ -323,32 +334,329 @@ def assemble_triangles(parts: list, *, flat: bool) -> TriangleSet:
     flat : bool
         Shade with the geometric normal.
     """
-    all_v, all_f, all_n, all_m = [], [], [], []
-    corner_uv = [part[4] if len(part) > 4 else None for part in parts]
+    vertices, faces, normals = _stacked(parts)
+    return TriangleSet(vertices=vertices, faces=faces, normals=normals, **_per_face(parts, flat))
+
+
+def _stacked(parts: list, *, own: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`assemble_triangles`' vertices (V, 3) float64, faces (F, 3) int32 and unit normals (V, 3) float64.
+
+    ``own``: the parts' arrays are this call's (computed for it), so the compiled
+    path normalises the normals in place, and one part's vertices are taken as
+    they are: no fresh 60 MB for either at 2.6 M vertices.
+    """
+    from . import kernels
+
+    kern = kernels.get()
+    all_v, all_f, all_n = [], [], []
     offset = 0
-    for vertices, faces, n, material, *_ in parts:
-        length = np.linalg.norm(n, axis=1, keepdims=True)
-        # Zero-length normals in a file are unusable; shading falls back to the
-        # geometric normal where the interpolated one vanishes.
-        all_n.append(np.divide(n, length, out=np.zeros_like(n), where=length > 0))
+    for vertices, faces, n, *_ in parts:
+        if kern is not None and n.dtype == np.float64 and n.flags.c_contiguous:
+            # The two lines below in one pass, to the bit (kernels_numba.unit_rows).
+            out = n if own and n.flags.writeable else np.empty_like(n)
+            kern.unit_rows(n, out)
+            all_n.append(out)
+        else:
+            length = np.linalg.norm(n, axis=1, keepdims=True)
+            # Zero-length normals in a file are unusable; shading falls back to the
+            # geometric normal where the interpolated one vanishes.
+            all_n.append(np.divide(n, length, out=np.zeros_like(n), where=length > 0))
         all_v.append(vertices)
         all_f.append(faces + offset if offset else faces)
-        all_m.append((material, faces.shape[0]))
         offset += vertices.shape[0]
     # One part (a PLY, an STL) is not stacked: each copy of a 5 M-triangle
     # mesh's faces is 126 MB of fresh memory, 0.1-0.3 s. astype still copies.
     faces = (all_f[0] if len(all_f) == 1 else np.vstack(all_f)).astype(np.int32)
-    face_material, materials = per_face_materials(all_m)
-    return TriangleSet(
-        vertices=np.vstack(all_v),
-        faces=faces,
-        normals=all_n[0] if len(all_n) == 1 else np.vstack(all_n),  # new arrays already
-        part=np.full(faces.shape[0], FLAT, dtype=np.int8),
-        flat=flat,
-        face_material=face_material,
-        materials=materials,
-        uv=_corner_uv(corner_uv, [part[1].shape[0] for part in parts]),
+    normals = all_n[0] if len(all_n) == 1 else np.vstack(all_n)  # new arrays already
+    return all_v[0] if own and len(all_v) == 1 else np.vstack(all_v), faces, normals
+
+
+def _per_face(parts: list, flat: bool) -> dict:
+    """:func:`assemble_triangles`' other fields, which need only each part's face count, material and UVs."""
+    face_material, materials = per_face_materials([(part[3], part[1].shape[0]) for part in parts])
+    count = sum(part[1].shape[0] for part in parts)
+    return {
+        "part": np.full(count, FLAT, dtype=np.int8),
+        "flat": flat,
+        "face_material": face_material,
+        "materials": materials,
+        "uv": _corner_uv([part[4] if len(part) > 4 else None for part in parts], [part[1].shape[0] for part in parts]),
+    }
+
+
+class _Later:
+    """``fn()`` run on the worker thread (:func:`_background`); :meth:`get` waits for its value or raises its error."""
+
+    def __init__(self, fn) -> None:
+        self._fn = fn
+        self._value = self._error = None
+        self._submit()
+
+    def _submit(self) -> None:
+        self._done = threading.Event()
+        _track(self)
+        _background(self._run)
+
+    def _run(self) -> None:
+        try:
+            self._value = self._fn()
+        except BaseException as exc:  # raised by get, in the thread that wants the value
+            self._error = exc
+        finally:
+            self._done.set()  # first: a child forked from here on does not run it again
+            _untrack(self)
+
+    def get(self):
+        self._done.wait()
+        if self._error is not None:
+            raise self._error
+        return self._value
+
+
+def speculate_edge_order(faces: np.ndarray, ids: np.ndarray):
+    """Start sorting a mesh's half-edges for its smooth normals on the worker thread, before its checks.
+
+    The sort (``kernels_numba.edge_order``, 0.45 s at 5 M triangles) needs only
+    the faces and their position ids; the degenerate and duplicate checks
+    (0.3 s) run meanwhile on the calling thread. Returns ``order(keep)``, a
+    function that waits for the sort and gives the order of the kept faces'
+    half-edges, exactly what ``edge_order`` gives on ``faces[keep]``
+    (``kernels_numba.kept_order``), or None on the numpy path.
+    """
+    from . import kernels
+
+    kern = kernels.get()
+    if kern is None:
+        return None
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    later = _Later(lambda: kern.edge_order(faces, np.ascontiguousarray(ids), int(ids.max()) + 1))
+
+    def order(keep: np.ndarray | None):
+        full = later.get()
+        return full if keep is None else kern.kept_order(full, keep)
+
+    return order
+
+
+def loading_triangles(parts: list, positions: list[np.ndarray], order=None) -> LoadingTriangleSet:
+    """:func:`assemble_triangles` of ``parts`` after :func:`smooth_normals_of_parts`, computed by the worker thread.
+
+    Parameters
+    ----------
+    parts : list of ((V, 3) float64, (F, 3) int, None, Material or None, (F, 3, 2) float or None)
+        As :func:`assemble_triangles` takes them, normals still to be computed;
+        every vertex used by a face.
+    positions : list of (V,) int64
+        :func:`_positions` of each part's vertices.
+    order : callable, optional
+        A single part's half-edge order, computed ahead (:func:`speculate_edge_order`).
+    """
+
+    def work():
+        smoothed = smooth_normals_of_parts([part[:2] for part in parts], positions=positions, order=order)
+        return _stacked([(v, f, n) for v, f, n in smoothed], own=True)
+
+    # The worker starts first; the early triangles are made meanwhile, before anyone holds the set.
+    loading = LoadingTriangleSet(None, work, _per_face(parts, flat=False))
+    offsets = np.cumsum([0] + [part[0].shape[0] for part in parts])
+    early_v = parts[0][0] if len(parts) == 1 else np.vstack([part[0] for part in parts])
+    faces = parts[0][1] if len(parts) == 1 else np.vstack([p[1] + o for p, o in zip(parts, offsets, strict=False)])
+    # (Not read-only: the worker's kernels read the same vertices, and numba compiles
+    # read-only arrays as another type. Only the BVH and the bounds read these.)
+    loading._early = TriangleSet(
+        vertices=early_v, faces=faces.astype(np.int32), normals=np.zeros((0, 3)), part=np.zeros(0, np.int8)
     )
+    return loading
+
+
+_jobs: queue.SimpleQueue = queue.SimpleQueue()
+_worker_lock = threading.Lock()
+_worker: threading.Thread | None = None
+#: Jobs submitted and not finished (a LoadingTriangleSet, a _Later), by id, weakly: a
+#: forked child has no worker thread, so it runs them again on one of its own (_after_fork).
+_unfinished: dict[int, weakref.ref] = {}
+
+
+def _track(job) -> None:
+    key = id(job)
+    _unfinished[key] = weakref.ref(job, lambda ref: _unfinished.get(key) is ref and _unfinished.pop(key, None))
+
+
+def _untrack(job) -> None:
+    ref = _unfinished.get(id(job))
+    if ref is not None and ref() is job:
+        _unfinished.pop(id(job), None)
+
+
+def _after_fork() -> None:
+    """In a forked child: a new queue and worker (the parent's thread is not there), and every job
+    the parent had not finished submitted again, so that nothing in the child waits for it forever."""
+    global _jobs, _worker, _worker_lock
+    _jobs, _worker, _worker_lock = queue.SimpleQueue(), None, threading.Lock()
+    for ref in list(_unfinished.values()):
+        job = ref()
+        if job is not None and not job._done.is_set():
+            job._submit()
+
+
+if hasattr(os, "register_at_fork"):  # not on Windows
+    os.register_at_fork(after_in_child=_after_fork)
+
+
+def _background(job) -> None:
+    """Run ``job()`` on the one worker thread (a daemon, started on first use), after the jobs before it.
+
+    One thread, not one per mesh: a scene of many large meshes computes their
+    normals one after another, beside the main thread's loads and builds, not
+    all at once (their temporaries would all be in memory together).
+    """
+    global _worker
+    with _worker_lock:
+        if _worker is None:
+            _worker = threading.Thread(target=_serve, name="raycaster-normals", daemon=True)
+            _worker.start()
+    _jobs.put(job)
+
+
+def _serve() -> None:
+    while True:
+        _jobs.get()()
+
+
+def _waiting(name: str) -> property:
+    """A :class:`LoadingTriangleSet` field that waits for the worker, read or assigned."""
+
+    def get(self):
+        self._wait()
+        return self.__dict__[name]
+
+    def put(self, value) -> None:
+        self._set(name, value)
+
+    return property(get, put)
+
+
+class LoadingTriangleSet(TriangleSet):
+    """A mesh's :class:`TriangleSet` whose smooth normals a worker thread is still computing.
+
+    A 5 M-triangle file without normals spends about 1.8 s on its
+    crease-preserving smooth normals (:func:`_smooth_normals`), which split the
+    vertices at creases; the BVH needs only where the triangles are. So
+    :func:`raycaster.meshes.load_mesh` hands the normals (and the split
+    vertices and faces they come with) to a worker thread and returns this at
+    once, and the renderer builds the BVH from :meth:`positions` meanwhile
+    (``docs/performance.md``, "Big meshes").
+
+    It is a :class:`TriangleSet` in every other way: reading ``vertices``,
+    ``faces`` or ``normals`` waits for the worker (and raises what it raised),
+    and assigning one waits first, so nobody ever sees a half-made set. The
+    other fields are there from the start. Copies and pickles are plain
+    ``TriangleSet`` objects, made after the wait.
+
+    Parameters
+    ----------
+    early : TriangleSet or None
+        The same triangles, in the same order, on the vertices before the split
+        (float64 ``vertices``, int32 ``faces``; every vertex used by a face, so
+        that their box is the split vertices' box), and no normals; None
+        if the caller sets ``_early`` itself before handing the set on.
+    work : callable
+        Returns ``(vertices, faces, normals)`` as :func:`assemble_triangles` makes them.
+    fields : dict
+        ``part``, ``flat``, ``face_material``, ``materials``, ``uv`` (:func:`_per_face`).
+    """
+
+    def __init__(self, early: TriangleSet | None, work, fields: dict) -> None:
+        self.__dict__.update(fields)
+        self._early = early
+        self._lock = threading.Lock()
+        self._result: tuple | None = None
+        self._error: BaseException | None = None
+        self._assigned = 0  # how many times vertices, faces or normals were assigned
+        self._keyed = False  # a cache key was taken while loading (geometry.shape_key)
+        self._pending = True  # not waited for yet
+        self._work = work
+        self._submit()
+
+    def _submit(self) -> None:
+        self._done = threading.Event()
+        self._lock = threading.Lock()  # afresh in a forked child too, where another thread may have held it
+        _track(self)
+        _background(self._run)
+
+    def _run(self) -> None:
+        try:
+            # errstate is per thread: the loader's (no overflow warnings ahead of its own messages) is wanted here too.
+            with np.errstate(over="ignore", invalid="ignore"):
+                self._result = self._work()
+        except BaseException as exc:  # handed to whoever reads the arrays
+            self._error = exc
+        finally:
+            self._done.set()  # first: a child forked from here on does not run it again
+            _untrack(self)
+            self._work = None  # what it holds (the parts before the split) is not needed any more
+
+    def _wait(self) -> None:
+        if not self._pending and self._error is None:
+            return
+        with self._lock:
+            if self._pending:
+                self._done.wait()
+                self._pending = False
+                if self._error is None:
+                    values = dict(zip(("_vertices", "_faces", "_normals"), self._result, strict=True))
+                    if self._keyed:  # the key taken while loading stands for these arrays: no write may go unseen
+                        for a in values.values():
+                            a.flags.writeable = False
+                    self.__dict__.update(values)
+                    self._result = self._early = None
+            if self._error is not None:
+                raise self._error
+
+    def _set(self, name: str, value) -> None:
+        self._wait()
+        with self._lock:
+            self._assigned += 1
+            self.__dict__[name] = value
+
+    vertices = _waiting("_vertices")
+    faces = _waiting("_faces")
+    normals = _waiting("_normals")
+
+    @property
+    def loading(self) -> bool:
+        """Whether the worker has not been waited for yet."""
+        return self._pending
+
+    def positions(self) -> TriangleSet:
+        """The same triangles in the same order, at once: before the wait, the vertices before the split."""
+        early = self._early
+        return early if early is not None else self
+
+    def cache_token(self) -> tuple | None:
+        """For :func:`raycaster.geometry.shape_key`: a key for the arrays the worker makes, the same before
+        and after the wait (so a second render finds the BVH built during the first), or None once one
+        was assigned (then they are keyed as any set's are)."""
+        with self._lock:
+            if self._assigned:
+                return None
+            if self._pending:
+                self._keyed = True  # _wait freezes what it receives
+            elif not self._keyed:
+                return None  # waited for before any key was taken: an ordinary set
+            return ("loading", id(self))
+
+    def __repr__(self) -> str:
+        # Without waiting: a traceback or a debugger shows the set while the worker is busy (or after it failed).
+        if self._error is not None:
+            return f"LoadingTriangleSet(<the normals failed: {self._error!r}>)"
+        if self._pending and not self._done.is_set():
+            return f"LoadingTriangleSet(<{len(self.part)} triangles, normals still being computed>)"
+        return super().__repr__()
+
+    def __reduce__(self):
+        self._wait()
+        return (TriangleSet, tuple(getattr(self, f.name) for f in dataclasses.fields(TriangleSet)))
 
 
 def _corner_uv(parts: list, counts: list[int]) -> np.ndarray | None:
