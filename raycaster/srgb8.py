@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["SRGB8Table", "encode_srgb8", "oiio_srgb", "table"]
+__all__ = ["SRGB8Table", "encode_srgb8", "oiio_srgb", "table", "table_codes"]
 
 # OIIO names of the colour spaces converted between (as raycaster.film).
 _LINEAR = "lin_rec709"
@@ -233,6 +233,27 @@ def _patterns(linear: np.ndarray, exposure: float) -> np.ndarray:
     return np.clip(bits, 0, _ONE, out=bits)
 
 
+def table_codes(tab: SRGB8Table, bits: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The table's codes of clamped bit patterns (:func:`_patterns`), and where a window holds one (numpy).
+
+    Parameters
+    ----------
+    tab : SRGB8Table
+    bits : int32 array, values in 0 .. the pattern of 1.0
+
+    Returns
+    -------
+    codes : uint8 array, shaped as ``bits``
+        The code below a window's start, ``k`` from it on (so provisional inside one).
+    unsure : bool array, shaped as ``bits``
+        True inside a window, where only OpenImageIO's conversion tells the code.
+    """
+    bucket = bits >> _SHIFT
+    codes = tab.base[bucket]
+    codes += bits >= tab.step[bucket]
+    return codes, (bits >= tab.unsure_lo[bucket]) & (bits <= tab.unsure_hi[bucket])
+
+
 def encode_srgb8(linear: np.ndarray, exposure: float = 0.0) -> np.ndarray | None:
     """The 8-bit sRGB codes film's PNG path writes for a linear pass, or None where only that path can tell.
 
@@ -270,10 +291,8 @@ def encode_srgb8(linear: np.ndarray, exposure: float = 0.0) -> np.ndarray | None
             bits = x.view(np.int32)[listed[:n]]
     if compiled is None:
         bits = _patterns(linear, exposure)
-        bucket = bits >> _SHIFT
-        codes = tab.base[bucket]
-        codes += bits >= tab.step[bucket]
-        unsure = np.nonzero((bits >= tab.unsure_lo[bucket]) & (bits <= tab.unsure_hi[bucket]))
+        codes, mask = table_codes(tab, bits)
+        unsure = np.nonzero(mask)
         bits = bits[unsure]
         if not bits.size:
             unsure = None

@@ -37,6 +37,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from .. import srgb8
 from ..edits import SceneDocument, format_key, parse_key, plain
 from ..errors import SceneError
 from ..film import PASSES, Frame, OutputError, write_image
@@ -51,6 +54,10 @@ __all__ = ["FrameResult", "ViewerClosed", "ViewerState"]
 #: zlib level of the viewer's PNGs: the pixels are the CLI's at any level, and
 #: level 1 takes about half the time of OpenImageIO's default 6 (docs/viewer.md).
 PNG_COMPRESSION = 1
+#: libpng's filter of the viewer's PNGs (32: "up", each row less the one above):
+#: the same pixels, and with level 1 a 640 x 480 frame in about 4 ms rather than
+#: 10 ms with OpenImageIO's default choice, for a file of the same size.
+PNG_FILTER = 32
 
 
 class ViewerClosed(Exception):
@@ -128,6 +135,9 @@ class ViewerState:
         self._json = self._scene_json_of(self._scene, {})
         self.passes: list[str] = available_passes(self._scene)
         self._tmp = tempfile.TemporaryDirectory(prefix="raycaster-view-", dir=_scratch_dir())
+        # The display transform's table (and its compiled look-up) now, not in the first frame's request.
+        srgb8.table()
+        srgb8.encode_srgb8(np.zeros((1, 1, 3), np.float32))
 
     @classmethod
     def from_file(cls, path: str | os.PathLike, **kwargs) -> ViewerState:
@@ -322,7 +332,7 @@ class ViewerState:
 
         Written by :func:`raycaster.film.write_image` into the viewer's scratch
         folder and read back, so the pixels are the CLI's; the PNG is only
-        compressed less (:data:`PNG_COMPRESSION`).
+        compressed less and filtered otherwise (:data:`PNG_COMPRESSION`, :data:`PNG_FILTER`).
         """
         if fmt not in ("png", "exr"):
             raise OutputError(f"format: unknown format {fmt!r}; use png or exr")
@@ -334,7 +344,10 @@ class ViewerState:
         os.close(fd)
         path = Path(name)
         try:
-            write_image(frame, path, pass_name=pass_name, png_compression=PNG_COMPRESSION if fmt == "png" else None)
+            if fmt == "png":
+                write_image(frame, path, pass_name=pass_name, png_compression=PNG_COMPRESSION, png_filter=PNG_FILTER)
+            else:
+                write_image(frame, path)
             return path.read_bytes()
         finally:
             path.unlink(missing_ok=True)
