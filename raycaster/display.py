@@ -15,7 +15,7 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
-from .film import PASSES, Frame, pass_image, write_image
+from .film import PASSES, Frame, pass_image, write_png
 
 #: What :func:`show` tiles by default: the beauty, the lecture's three terms, then the data passes.
 DEFAULT_PASSES = ("beauty", "ambient", "diffuse", "specular", "normal", "depth")
@@ -30,7 +30,8 @@ def png_bytes(frame: Frame, *, exposure: float = 0.0, pass_name: str = "beauty")
     byte, however OpenImageIO encodes it.
     """
     with tempfile.TemporaryDirectory(prefix="raycaster-png-") as folder:
-        path = write_image(frame, Path(folder) / "frame.png", exposure=exposure, pass_name=pass_name)
+        # A folder of its own: write_png, write_image's PNG without its temporary file and rename.
+        path = write_png(frame, Path(folder) / "frame.png", exposure=exposure, pass_name=pass_name)
         return path.read_bytes()
 
 

@@ -328,21 +328,21 @@ def encode_srgb(linear: np.ndarray, exposure: float = 0.0) -> np.ndarray:
 
 
 def png_pixels(frame: Frame, name: str, exposure: float = 0.0) -> np.ndarray:
-    """One pass as the PNG writer is given it: (H, W, 3) uint8 codes, or the float image OIIO quantises.
+    """One pass as the PNG writer is given it: (H, W, 3) uint8 codes, or a float image OIIO quantises.
 
     The colour passes go through :func:`raycaster.srgb8.encode_srgb8`, the
     look-up of the very 8-bit codes that :func:`pass_image` then OpenImageIO's
-    float -> uint8 quantisation give, in a twentieth of the time; where the
-    look-up cannot tell a code (see :mod:`raycaster.srgb8`), and for the data
-    passes, it is :func:`pass_image` as it is, and the writer quantises. The
-    file is the same either way, byte for byte.
+    float -> uint8 quantisation give, in a twentieth of the time (a float
+    image where a value's rounding depends on its place in the buffer, which
+    the writer then rounds as before). The data passes are :func:`pass_image`
+    as it is. The file is the same either way, byte for byte.
     """
     if name in _BY_OPTION and _BY_OPTION[name].png == "srgb":
         from .srgb8 import encode_srgb8
 
-        codes = encode_srgb8(getattr(frame, _BY_OPTION[name].field), exposure)
-        if codes is not None:
-            return codes
+        pixels = encode_srgb8(getattr(frame, _BY_OPTION[name].field), exposure)
+        if pixels is not None:
+            return pixels
     return pass_image(frame, name, exposure)
 
 
@@ -891,12 +891,40 @@ def write_image(
             spec.attribute("compression", "zip")
             _write_buffer(tmp, spec, data, final)
         else:
-            img = png_pixels(frame, pass_name, exposure)
-            spec = _spec(frame.width, frame.height, ["R", "G", "B"], oiio.UINT8, {})
-            spec.attribute("oiio:ColorSpace", "srgb_rec709_scene")
-            if png_compression is not None:
-                spec.attribute("png:compressionLevel", int(png_compression))
-            if png_filter is not None:
-                spec.attribute("png:filter", int(png_filter))
-            _write_buffer(tmp, spec, img, final)
+            _write_png(frame, tmp, final, pass_name, exposure, png_compression, png_filter)
     return final
+
+
+def write_png(
+    frame: Frame,
+    path: str | os.PathLike,
+    *,
+    pass_name: str = "beauty",
+    exposure: float = 0.0,
+    png_compression: int | None = None,
+    png_filter: int | None = None,
+) -> Path:
+    """The PNG :func:`write_image` writes, written straight to ``path``: for a scratch file read back at once.
+
+    No temporary file and rename (a reader may see it half-written), so only
+    for a file of one's own, as the viewer's scratch folder: the bytes are
+    those of :func:`write_image` with the same arguments.
+    """
+    if pass_name not in PASSES:
+        raise OutputError(f"--pass: unknown pass {pass_name!r}; use one of {', '.join(PASSES)}")
+    path = Path(path)
+    _write_png(frame, path, path, pass_name, exposure, png_compression, png_filter)
+    return path
+
+
+def _write_png(frame, path: Path, final: Path, pass_name, exposure, compression, png_filter) -> None:
+    import OpenImageIO as oiio
+
+    img = png_pixels(frame, pass_name, exposure)
+    spec = _spec(frame.width, frame.height, ["R", "G", "B"], oiio.UINT8, {})
+    spec.attribute("oiio:ColorSpace", "srgb_rec709_scene")
+    if compression is not None:
+        spec.attribute("png:compressionLevel", int(compression))
+    if png_filter is not None:
+        spec.attribute("png:filter", int(png_filter))
+    _write_buffer(path, spec, img, final)

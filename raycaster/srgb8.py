@@ -255,7 +255,7 @@ def table_codes(tab: SRGB8Table, bits: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 
 def encode_srgb8(linear: np.ndarray, exposure: float = 0.0) -> np.ndarray | None:
-    """The 8-bit sRGB codes film's PNG path writes for a linear pass, or None where only that path can tell.
+    """What to hand OpenImageIO's PNG writer for a linear pass so that it writes film's bytes, fast.
 
     Parameters
     ----------
@@ -266,11 +266,16 @@ def encode_srgb8(linear: np.ndarray, exposure: float = 0.0) -> np.ndarray | None
 
     Returns
     -------
-    (H, W, C) uint8 or None
-        The codes OpenImageIO's ``colorconvert`` and its PNG writer's
-        quantisation give, byte for byte; None when the table cannot be built
-        here, or some value's code depends on its place in a scanline (an exact
-        half after the conversion): then write the float image instead.
+    (H, W, C) uint8, (H, W, C) float32 or None
+        The 8-bit codes OpenImageIO's ``colorconvert`` and its PNG writer's
+        quantisation give, byte for byte. Where some value's code depends on
+        its place in the buffer (an exact half after the conversion), a
+        float32 image instead, for the writer to quantise as it always has:
+        ``k / 255`` where the code ``k`` is known (which every rounding gives
+        back as ``k``) and the converted value itself at the values in a window.
+        Written with the same call and layout as :func:`raycaster.film.pass_image`'s
+        image, it gives the same bytes. None only when the table cannot be built
+        here: then use :func:`raycaster.film.pass_image`.
     """
     tab = table()
     if tab is None:
@@ -298,11 +303,21 @@ def encode_srgb8(linear: np.ndarray, exposure: float = 0.0) -> np.ndarray | None
             unsure = None
     if unsure is not None:
         bits = np.clip(np.where(bits > 0x7F800000, 0, bits), 0, _ONE)
-        low, high = _codes(oiio_srgb(bits.view(np.float32)))
+        y = oiio_srgb(bits.view(np.float32))
+        low, high = _codes(y)
         if (low != high).any():
-            return None
+            # Let the writer round these where they lie, as it rounded them before.
+            return _carrier(codes, unsure, y)
         codes[unsure] = low
     return codes
+
+
+def _carrier(codes: np.ndarray, where: tuple, y: np.ndarray) -> np.ndarray:
+    """``codes / 255`` as float32 (every rounding of the PNG writer takes it back to the code), ``y`` at ``where``."""
+    carrier = codes.astype(np.float32)
+    carrier /= np.float32(255)  # in place, in float32: a third of the time of a table look-up
+    carrier[where] = y
+    return carrier
 
 
 _numba_lock = threading.Lock()

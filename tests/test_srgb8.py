@@ -139,7 +139,7 @@ def test_every_value_near_every_threshold(table, path, tmp_path):
     for width in (640, 641, 97):
         img = as_image(x, width)
         fast = srgb8.encode_srgb8(img)
-        assert fast is not None
+        assert fast.dtype == np.uint8
         assert np.array_equal(fast, oiio_png_codes(img, tmp_path)), width
 
 
@@ -150,7 +150,7 @@ def test_dense_random_values_and_exposures(table, path, exposure, tmp_path, rng)
     exposed = (x.astype(np.float64) * 2.0**exposure).astype(np.float32)
     img = as_image(x[~ambiguous(exposed)], 640)
     fast = srgb8.encode_srgb8(img, exposure)
-    assert fast is not None
+    assert fast.dtype == np.uint8
     assert np.array_equal(fast, oiio_png_codes(img, tmp_path, exposure))
 
 
@@ -162,7 +162,7 @@ def test_special_values(table, path, exposure, tmp_path):
     values = np.array([*specials, 0.5, below_one, above_one], np.float32)
     img = as_image(values, 17)
     fast = srgb8.encode_srgb8(img, exposure)
-    assert fast is not None
+    assert fast.dtype == np.uint8
     assert np.array_equal(fast, oiio_png_codes(img, tmp_path, exposure))
 
 
@@ -170,20 +170,40 @@ def test_a_float64_pass_is_exposed_as_film_exposes_it(table, path, tmp_path, rng
     x = rng.random((48, 64, 3))  # float64: exposure 0 still goes through the float64 product, as film's path
     x = np.where(ambiguous(x.astype(np.float32)), 0.25, x)
     fast = srgb8.encode_srgb8(x)
-    assert fast is not None and np.array_equal(fast, oiio_png_codes(x, tmp_path))
+    assert fast.dtype == np.uint8 and np.array_equal(fast, oiio_png_codes(x, tmp_path))
 
 
-def test_an_ambiguous_value_gives_none_and_the_png_is_the_old_one(table, path, tmp_path):
+def test_an_ambiguous_value_leaves_its_rounding_to_the_writer(table, path, tmp_path):
     ends = np.concatenate([table.starts, table.ends])[:, None] + np.arange(-8, 9)[None, :]
     near = np.unique(np.clip(ends, 0, ONE)).astype(np.int32).view(np.float32)
     tie = near[ambiguous(near)]
-    assert tie.size, "no value of this OpenImageIO's chain depends on its place (then None is never needed)"
-    frame = raycaster.Frame.empty(8, 8, np.zeros(3))
-    frame.color[:] = 0.3
-    frame.color[3, 4, 1] = tie[0]
-    assert srgb8.encode_srgb8(frame.color) is None
-    written = raycaster.write_image(frame, tmp_path / "new.png").read_bytes()
-    assert written == old_png_bytes(frame, tmp_path / "old.png")
+    assert tie.size, "no value of this OpenImageIO's chain depends on its place (then no float image is needed)"
+    # Every ambiguous value at many places (widths 7 and 640, so in OpenImageIO's scalar and SIMD loops both).
+    for width in (7, 640):
+        frame = raycaster.Frame.empty(max(6, 2 * tie.size // width + 1), width, np.zeros(3))
+        rng = np.random.default_rng(width)
+        frame.color[:] = rng.random(frame.color.shape).astype(np.float32)
+        frame.color.reshape(-1)[rng.choice(frame.color.size, tie.size * 3, replace=False)] = np.repeat(tie, 3)
+        pixels = srgb8.encode_srgb8(frame.color)
+        assert pixels.dtype == np.float32  # the writer rounds: the codes are not all known
+        written = raycaster.write_image(frame, tmp_path / "new.png").read_bytes()
+        assert written == old_png_bytes(frame, tmp_path / "old.png")
+
+
+def test_each_codes_centre_is_written_as_that_code(tmp_path):
+    # What the float image relies on: code / 255 comes back as the code from
+    # OpenImageIO's writer, at every place (97 wide, 40 rows: SIMD loops and scalar tails).
+    shape = (40, 97, 3)
+    codes = np.resize(np.arange(256, dtype=np.uint8), 40 * 97 * 3).reshape(shape)
+    nowhere = (np.array([], np.int64),) * 3
+    values = srgb8._carrier(codes, nowhere, np.array([], np.float32))
+    path = str(tmp_path / "c.png")
+    out = oiio.ImageOutput.create(path)
+    assert out.open(path, oiio.ImageSpec(97, 40, 3, oiio.UINT8)) and out.write_image(values) and out.close()
+    inp = oiio.ImageInput.open(path)
+    written = np.asarray(inp.read_image(0, 0, 0, 3, oiio.UINT8)).reshape(shape)
+    inp.close()
+    assert np.array_equal(written, codes)
 
 
 def old_png_bytes(frame, path: Path, pass_name: str = "beauty", exposure: float = 0.0, **attributes) -> bytes:
@@ -224,6 +244,9 @@ def test_the_viewers_png_has_the_clis_pixels(tmp_path):
     frame = raycaster.render(raycaster.load_scene(ROOT / "scenes" / "lecture.toml"), 160, 120)
     fast = raycaster.write_image(frame, tmp_path / "fast.png", png_compression=1, png_filter=32)
     cli = raycaster.write_image(frame, tmp_path / "cli.png")
+    # write_png (the viewer's, no rename) writes write_image's bytes for the same settings.
+    plain = film.write_png(frame, tmp_path / "plain.png", png_compression=1, png_filter=32)
+    assert plain.read_bytes() == fast.read_bytes()
 
     def pixels(p):
         inp = oiio.ImageInput.open(str(p))

@@ -42,7 +42,7 @@ import numpy as np
 from .. import srgb8
 from ..edits import SceneDocument, format_key, parse_key, plain
 from ..errors import SceneError
-from ..film import PASSES, Frame, OutputError, write_image
+from ..film import PASSES, Frame, OutputError, write_image, write_png
 from ..options import RenderOptions
 from ..probe import probe_dict, probe_pixel
 from ..resources import TooLargeError
@@ -330,8 +330,9 @@ class ViewerState:
     def encode(self, frame: Frame, fmt: str, pass_name: str = "beauty") -> bytes:
         """The bytes of ``frame`` as the CLI writes it: an EXR of every pass, or an 8-bit PNG of one.
 
-        Written by :func:`raycaster.film.write_image` into the viewer's scratch
-        folder and read back, so the pixels are the CLI's; the PNG is only
+        Written by :func:`raycaster.film.write_image` (a PNG by
+        :func:`raycaster.film.write_png`, its PNG without the rename) into the
+        viewer's scratch folder and read back, so the pixels are the CLI's; the PNG is only
         compressed less and filtered otherwise (:data:`PNG_COMPRESSION`, :data:`PNG_FILTER`).
         """
         if fmt not in ("png", "exr"):
@@ -345,7 +346,9 @@ class ViewerState:
         path = Path(name)
         try:
             if fmt == "png":
-                write_image(frame, path, pass_name=pass_name, png_compression=PNG_COMPRESSION, png_filter=PNG_FILTER)
+                # Straight into the scratch file, which nobody else reads: write_image's
+                # temporary file, stale-file scan and rename cost about a millisecond.
+                write_png(frame, path, pass_name=pass_name, png_compression=PNG_COMPRESSION, png_filter=PNG_FILTER)
             else:
                 write_image(frame, path)
             return path.read_bytes()
