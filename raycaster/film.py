@@ -857,15 +857,14 @@ def write_image(
         For PNG, which of :data:`PASSES` to write; an EXR always holds all of them.
     png_compression : int, optional
         zlib level 0-9 of a PNG; None leaves OpenImageIO's default (6). The
-        pixels are the same at any level: the viewer takes 1, about half the
-        encoding time of 6 for a file half as large again, which loopback
-        carries in well under a millisecond.
+        pixels are the same at any level: the viewer takes 0 on loopback (a
+        stored PNG, written in under 2 ms at 640 x 480) and 1 for other machines.
     png_filter : int, optional
         libpng's filter choice, as OpenImageIO's ``png:filter`` (8 none, 16 sub,
         32 up, 64 average, 128 Paeth, or a sum to choose per row); None leaves
         OpenImageIO's default. The pixels are the same with any: the viewer takes
-        32 (up), which at level 1 writes a frame in a third of the default's time
-        for a file of the same size.
+        8 with level 0 and 32 (up) with level 1, which writes a frame in a third of
+        the default's time for a file of the same size.
 
     Returns
     -------

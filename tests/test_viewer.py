@@ -630,6 +630,27 @@ def test_serving_beyond_loopback_warns(monkeypatch):
     with pytest.warns(RaycasterWarning, match="anyone who can reach this machine"):
         s = server.ViewerServer(ViewerState.from_file(LECTURE), host="127.0.0.1", port=0)
     s.socket.close()
+    # Frames for another machine are compressed (stored ones, 900 KiB each, are for loopback).
+    assert s.state.png_settings == state_module.PNG_NETWORK
+
+
+def test_png_settings_change_the_bytes_not_the_pixels(capsys, tmp_path):
+    from raycaster.viewer import server
+
+    s = server.ViewerServer(ViewerState.from_file(LECTURE), host="127.0.0.1", port=0)
+    s.socket.close()
+    assert s.state.png_settings == state_module.PNG_LOOPBACK
+    frame = s.state.frame(96, 72).frame
+    stored = s.state.encode(frame, "png")
+    s.state.png_settings = state_module.PNG_NETWORK
+    compressed = s.state.encode(frame, "png")
+    assert len(stored) > 96 * 72 * 3 > len(compressed)  # level 0 stores the rows; level 1 compresses them
+    out = tmp_path / "cli.png"
+    status, _, err = run_cli(capsys, "render", str(LECTURE), "-o", str(out), "--width", "96", "--height", "72", "-q")
+    assert status == 0, err
+    cli_pixels = png_pixels(out)
+    assert np.array_equal(png_pixels(stored), cli_pixels) and np.array_equal(png_pixels(compressed), cli_pixels)
+    s.state.cleanup()
 
 
 def test_spot_controls_are_in_the_scene_json():

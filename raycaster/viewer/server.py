@@ -24,7 +24,7 @@ import uvicorn
 from ..cli_startup import STOP_SIGNALS
 from ..errors import RaycasterWarning, SceneError
 from .app import create_app
-from .state import ViewerState
+from .state import PNG_LOOPBACK, PNG_NETWORK, ViewerState
 
 __all__ = ["DEFAULT_PORT", "ViewerServer", "is_loopback"]
 
@@ -115,6 +115,8 @@ class ViewerServer:
         self.socket = sock
         self.port = sock.getsockname()[1]
         self.loopback = is_loopback(name)
+        # Stored PNGs cost loopback nothing to carry; a network, 900 KiB a frame.
+        state.png_settings = PNG_LOOPBACK if self.loopback else PNG_NETWORK
         if not self.loopback:
             warnings.warn(
                 f"serving on {host}, not 127.0.0.1: anyone who can reach this machine can see and edit the "

@@ -51,13 +51,15 @@ from ..schedule import render
 
 __all__ = ["FrameResult", "ViewerClosed", "ViewerState"]
 
-#: zlib level of the viewer's PNGs: the pixels are the CLI's at any level, and
-#: level 1 takes about half the time of OpenImageIO's default 6 (docs/viewer.md).
-PNG_COMPRESSION = 1
-#: libpng's filter of the viewer's PNGs (32: "up", each row less the one above):
-#: the same pixels, and with level 1 a 640 x 480 frame in about 4 ms rather than
-#: 10 ms with OpenImageIO's default choice, for a file of the same size.
-PNG_FILTER = 32
+#: zlib level and libpng filter of the viewer's PNGs, served over loopback: stored
+#: (level 0, no filter). The pixels are the CLI's at any setting; a stored 640 x 480
+#: frame (900 KiB) is written in under 2 ms where level 1 takes 4-6 ms, and
+#: loopback carries the difference in about a millisecond (docs/viewer.md).
+PNG_LOOPBACK = (0, 8)
+#: ... and served to other machines (``--host``): level 1 with the "up" filter
+#: (each row less the one above), a third of the time of OpenImageIO's default
+#: filtering at that level for a file of the same size (64-130 KiB a frame).
+PNG_NETWORK = (1, 32)
 
 
 class ViewerClosed(Exception):
@@ -111,6 +113,9 @@ class ViewerState:
         self.doc = doc
         self.options = options
         self.threads = threads
+        #: zlib level and libpng filter of the PNGs :meth:`encode` writes: :data:`PNG_LOOPBACK`;
+        #: the server sets :data:`PNG_NETWORK` when it serves other machines.
+        self.png_settings: tuple[int, int] = PNG_LOOPBACK
         self._edits: dict[str, Any] = {}
         self._version = 0
         # Guards _edits, _version, _json, _cancel and _closed: held while an edit
@@ -333,7 +338,7 @@ class ViewerState:
         Written by :func:`raycaster.film.write_image` (a PNG by
         :func:`raycaster.film.write_png`, its PNG without the rename) into the
         viewer's scratch folder and read back, so the pixels are the CLI's; the PNG is only
-        compressed less and filtered otherwise (:data:`PNG_COMPRESSION`, :data:`PNG_FILTER`).
+        compressed otherwise (:attr:`png_settings`).
         """
         if fmt not in ("png", "exr"):
             raise OutputError(f"format: unknown format {fmt!r}; use png or exr")
@@ -348,7 +353,8 @@ class ViewerState:
             if fmt == "png":
                 # Straight into the scratch file, which nobody else reads: write_image's
                 # temporary file, stale-file scan and rename cost about a millisecond.
-                write_png(frame, path, pass_name=pass_name, png_compression=PNG_COMPRESSION, png_filter=PNG_FILTER)
+                level, png_filter = self.png_settings
+                write_png(frame, path, pass_name=pass_name, png_compression=level, png_filter=png_filter)
             else:
                 write_image(frame, path)
             return path.read_bytes()
