@@ -15,11 +15,13 @@ skipped when the file is absent).
 Where the time goes, per round: the edit request (parse and check the edit),
 the render and the PNG encoding as the server measures them (its
 ``Server-Timing`` header), and the rest of the render request (transfer and
-HTTP, both ends). Then, in this process, the PNG encoding split into its two
-steps on one frame: the display transform (``film.pass_image``: exposure,
-clamp, OpenImageIO's sRGB conversion) and the PNG write at the viewer's zlib
-level 1 and at OpenImageIO's default 6; and the viewer's own encoding
-(``ViewerState.encode``: the same write at level 1 into its scratch folder, read back).
+HTTP, both ends). Then, in this process, the PNG encoding split into its steps
+on one frame of each scene: the display transform by OpenImageIO's float path
+(``film.pass_image``: exposure, clamp, its sRGB conversion) and by the table
+(``film.png_pixels``, :mod:`raycaster.srgb8`, the same bytes), whether that
+frame needed the writer's own rounding, the viewer's PNG (``ViewerState.encode``,
+on loopback and for other machines), the CLI's (``write_image``), their sizes,
+and the table's one-off cost per process.
 
 Also the fastest round, and the server process's CPU time per round (a mean,
 from /proc): on 2 cores a round cannot take less wall time than half its CPU
@@ -187,12 +189,14 @@ def run_scene(name: str, scene: Path, edits: int, width: int, height: int) -> li
 
 
 def encode_split(scene: Path, width: int, height: int, repeats: int) -> dict:
-    """The PNG encoding's two steps on one frame, in this process (median ms)."""
+    """The PNG encoding's steps on one frame of ``scene``, in this process (median ms)."""
     import raycaster
-    from raycaster.film import pass_image, write_image
+    from raycaster import srgb8
+    from raycaster.film import pass_image, png_pixels, write_image
 
     frame = raycaster.render(raycaster.load_scene(scene), width, height)
     folder = Path(tempfile.mkdtemp(prefix="viewer-bench-", dir="/dev/shm" if os.path.isdir("/dev/shm") else None))
+    srgb8.table()  # built once per process (timed apart below)
 
     def median(fn) -> float:
         times = []
@@ -203,23 +207,38 @@ def encode_split(scene: Path, width: int, height: int, repeats: int) -> dict:
         return float(np.median(times)) * 1e3
 
     try:
-        from raycaster.viewer.state import ViewerState
+        from raycaster.viewer.state import PNG_LOOPBACK, PNG_NETWORK, ViewerState
 
         state = ViewerState.from_file(scene)
+        pixels = png_pixels(frame, "beauty")
         out = {
-            "pass_image (display transform)": median(lambda: pass_image(frame, "beauty")),
-            "the viewer's PNG (ViewerState.encode: write_image at zlib 1, read back)": median(
+            "display transform, OpenImageIO's float path (film.pass_image)": median(
+                lambda: pass_image(frame, "beauty")
+            ),
+            "display transform, the table (film.png_pixels)": median(lambda: png_pixels(frame, "beauty")),
+            "... of which the writer rounds (1: a value in the buffer rounds by its place)": float(
+                pixels.dtype == np.float32
+            ),
+            "the viewer's PNG on loopback (ViewerState.encode: zlib 0, no filter, read back)": median(
                 lambda: state.encode(frame, "png")
             ),
-            "write_image PNG (transform + write), zlib 1 (the viewer's)": median(
-                lambda: write_image(frame, folder / "a.png", png_compression=1)
-            ),
-            "write_image PNG (transform + write), zlib 6 (the CLI's)": median(
-                lambda: write_image(frame, folder / "b.png")
-            ),
         }
-        out["size at zlib 1 (KiB)"] = (folder / "a.png").stat().st_size / 1024
-        out["size at zlib 6 (KiB)"] = (folder / "b.png").stat().st_size / 1024
+        state.png_settings = PNG_NETWORK
+        out["the viewer's PNG for other machines (zlib 1, up filter)"] = median(lambda: state.encode(frame, "png"))
+        state.png_settings = PNG_LOOPBACK
+        out["the CLI's PNG (write_image: the table, zlib 6, OpenImageIO's filters)"] = median(
+            lambda: write_image(frame, folder / "b.png")
+        )
+        out["size, the viewer's on loopback (KiB)"] = len(state.encode(frame, "png")) / 1024
+        state.png_settings = PNG_NETWORK
+        out["size, the viewer's for other machines (KiB)"] = len(state.encode(frame, "png")) / 1024
+        out["size, the CLI's (KiB)"] = (folder / "b.png").stat().st_size / 1024
+        state.cleanup()
+        # The table's one-off cost per process, built again from nothing.
+        srgb8._built = False
+        start = time.perf_counter()
+        srgb8.table()
+        out["building the table (once per process)"] = (time.perf_counter() - start) * 1e3
     finally:
         for p in folder.iterdir():
             p.unlink()
@@ -245,20 +264,23 @@ def main() -> None:
         results = []
         for name, path in scenes:
             results += run_scene(name, path, edits, width, height)
-    print("## Round trip, ms: median / p95\n")
-    print(
-        "| scene | edit | total | edit request | render | PNG encode | transfer and HTTP | PNG KiB "
-        "| fastest total | server CPU per round |"
-    )
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    for name, what, s in results:
-        cells = " | ".join(f"{s[k][0]:.1f} / {s[k][1]:.1f}" for k in ("total", "edit", "render", "encode", "transfer"))
-        print(f"| {name} | {what} | {cells} | {s['kib']:.0f} | {s['fastest']:.1f} | {s['cpu']:.0f} |")
-    print("\n## The PNG encoding split, lecture frame, in-process (median ms)\n")
-    print("| step | ms |")
-    print("|---|---|")
-    for step, ms in encode_split(LECTURE, width, height, 5 if args.quick else 20).items():
-        print(f"| {step} | {ms:.1f} |")
+        print("## Round trip, ms: median / p95\n")
+        print(
+            "| scene | edit | total | edit request | render | PNG encode | transfer and HTTP | PNG KiB "
+            "| fastest total | server CPU per round |"
+        )
+        print("|---|---|---|---|---|---|---|---|---|---|")
+        for name, what, s in results:
+            cells = " | ".join(
+                f"{s[k][0]:.1f} / {s[k][1]:.1f}" for k in ("total", "edit", "render", "encode", "transfer")
+            )
+            print(f"| {name} | {what} | {cells} | {s['kib']:.0f} | {s['fastest']:.1f} | {s['cpu']:.0f} |")
+        print("\n## The PNG encoding split, one frame, in-process (median ms)\n")
+        splits = [(name, encode_split(path, width, height, 5 if args.quick else 20)) for name, path in scenes]
+        print("| step | " + " | ".join(name for name, _ in splits) + " |")
+        print("|---|" + "---|" * len(splits))
+        for step in splits[0][1]:
+            print(f"| {step} | " + " | ".join(f"{split[step]:.1f}" for _, split in splits) + " |")
     load = os.getloadavg()
     print(f"\nload average after: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
 
