@@ -288,6 +288,9 @@ class ViewerState:
                     if self._version != version:
                         continue  # an edit came in since _current(): render that instead
                     self._cancel = cancel
+                # The last frame is stale now: let it go before rendering, so that its
+                # memory can be used again once no request holds it.
+                self._frame = self._frame_key = None
                 start = time.perf_counter()
                 try:
                     frame = render(scene, w, h, threads=self.threads, options=self.options, cancel=cancel)
