@@ -202,10 +202,15 @@ def create_app(
             raise BadRequest(f"pass: unknown pass {pass_name[:40]!r}; use one of {', '.join(PASSES)}")
         if fmt == "exr" and pass_name != "beauty":
             raise BadRequest(f"pass: {pass_name}: only for PNG; an EXR holds every pass as a layer")
-        result = await run_in_threadpool(state.frame, width, height)
-        start = time.perf_counter()
-        data = await run_in_threadpool(state.encode, result.frame, fmt, pass_name)
-        encode = time.perf_counter() - start
+
+        def frame_and_encode():
+            # One trip to the thread pool, not two: each costs a hand-over of the request.
+            result = state.frame(width, height)
+            start = time.perf_counter()
+            data = state.encode(result.frame, fmt, pass_name)
+            return result, data, time.perf_counter() - start
+
+        result, data, encode = await run_in_threadpool(frame_and_encode)
         headers = {
             **_version_header(result.version),
             "Server-Timing": _server_timing(render=result.seconds, encode=encode),
