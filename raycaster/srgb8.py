@@ -11,24 +11,27 @@ that), so 255 thresholds on ``x`` would give it, *if* the chain were monotone.
 
 It is not quite: OpenColorIO's ``pow`` wobbles by a few float32 ulps, and the
 quantisation rounds an exact half (``255 y == k + 0.5``) up in OpenImageIO's
-scalar loop and to even in its SIMD loop, so such a value's code depends on its
-place in a scanline. So the table holds, for each code ``k``, the *window* of
-float32 bit patterns around its threshold where the code is not settled: from
-the first ``x`` whose code (by any of the rounding rules) is ``k`` or more to the
-last whose code is below ``k`` (a few ulps, often none). Below a window the code
-is below ``k``, above it ``k`` or more. A value inside a window is converted by
-OpenImageIO's own ``colorconvert`` and quantised; if its ``255 y`` is a value the
-rounding rules disagree on, :func:`encode_srgb8` returns None and the caller
-takes the float path (OpenImageIO converts and quantises the whole image), so the
-bytes are the old path's in every case.
+scalar loop and to even in its SIMD loop, whose split over a buffer depends on
+its length and OpenImageIO's thread count, so such a value's code depends on
+its place. So the table holds, for each code ``k``, the *window* of float32 bit
+patterns around its threshold where the code is not settled: from the first
+``x`` whose code (by any of the rounding rules) is ``k`` or more to the last
+whose code is below ``k`` (a few ulps, often none). Below a window the code is
+below ``k``, above it ``k`` or more. A value inside a window is converted by
+OpenImageIO's own ``colorconvert`` and quantised. If the rounding rules
+disagree on one (an exact half), :func:`encode_srgb8` returns a float image
+instead, ``code / 255`` (which every rule rounds back to the code) with the
+converted values in place, and the writer rounds those where they lie, as it
+always did; so the bytes are the old path's in every case.
 
 The table is found once per process, lazily (:func:`table`: a bisection on the
 float32 bit patterns of ``x`` through OpenImageIO's conversion, then every
-pattern within a margin of each crossing; about 0.1 s), and holds only if the
+pattern within a margin of each crossing; 15-45 ms), and holds only if the
 windows are narrow and far apart (checked as it is built; if not, the fast path
-is off and :func:`encode_srgb8` always returns None). ``tests/test_srgb8.py``
-sweeps every 64th float32 in [0, 1] against OpenImageIO's PNG, and the ulps
-around every threshold, NaN, inf, negatives and exposures.
+is off and :func:`encode_srgb8` returns None: the caller takes the float path).
+``tests/test_srgb8.py`` sweeps every 64th float32 in [0, 1] against
+OpenImageIO's PNG (every one with ``RAYCASTER_SRGB8_SWEEP=1``), and the ulps
+around every window, NaN, inf, negatives and exposures.
 """
 
 from __future__ import annotations
@@ -50,7 +53,8 @@ _ONE = int(np.float32(1.0).view(np.int32))
 #: bucket of 65 536 holds at most one (checked as the table is built).
 _SHIFT = 16
 #: Patterns examined on each side of a crossing before the window is trusted:
-#: the window found must lie in the middle half of them (else the margin grows).
+#: a settled run of half as many must lie beyond each end of the window found
+#: (else the margin grows, fourfold at a time).
 _MARGIN = 256
 #: Values in a window the compiled look-up lists (a frame has a handful); past that the numpy path finds them.
 _LISTED = 4096
@@ -130,7 +134,7 @@ _built = False
 
 
 def table() -> SRGB8Table | None:
-    """The table, built on the first call (about 0.1 s), or None when OpenImageIO's chain does not fit one."""
+    """The table, built on the first call (15-45 ms), or None when OpenImageIO's chain does not fit one."""
     global _table, _built
     with _lock:
         if not _built:
