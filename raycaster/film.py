@@ -378,6 +378,25 @@ def encode_srgb(linear: np.ndarray, exposure: float = 0.0) -> np.ndarray:
     return np.clip(out.get_pixels(oiio.FLOAT), 0.0, 1.0)
 
 
+def png_pixels(frame: Frame, name: str, exposure: float = 0.0) -> np.ndarray:
+    """One pass as the PNG writer is given it: (H, W, 3) uint8 codes, or a float image OIIO quantises.
+
+    The colour passes go through :func:`raycaster.srgb8.encode_srgb8`, the
+    look-up of the very 8-bit codes that :func:`pass_image` then OpenImageIO's
+    float -> uint8 quantisation give, in a twentieth of the time (a float
+    image where a value's rounding depends on its place in the buffer, which
+    the writer then rounds as before). The data passes are :func:`pass_image`
+    as it is. The file is the same either way, byte for byte.
+    """
+    if name in _BY_OPTION and _BY_OPTION[name].png == "srgb":
+        from .srgb8 import encode_srgb8
+
+        pixels = encode_srgb8(getattr(frame, _BY_OPTION[name].field), exposure)
+        if pixels is not None:
+            return pixels
+    return pass_image(frame, name, exposure)
+
+
 def _matrix_attribute(m: np.ndarray) -> tuple:
     # OpenEXR and Imath use row vectors (p' = p M); ours act on column vectors.
     return tuple(float(x) for x in np.asarray(m, dtype=np.float64).T.ravel())
@@ -775,7 +794,7 @@ def _exr_header_attributes(data: bytes) -> dict[str, tuple[str, int, int]]:
 class StreamingPNG(_StreamingImage):
     """An 8-bit sRGB PNG of one pass, written band by band, top to bottom, as bands finish.
 
-    Each band is display-encoded as :func:`write_image` does (:func:`pass_image`)
+    Each band is display-encoded as :func:`write_image` does (:func:`png_pixels`)
     and handed to OpenImageIO's ``write_scanlines``, so the file is the one
     :func:`write_image` would write, and no whole frame is held. Not for the
     ``depth`` pass, which is scaled by the depth range of the whole image. Use as
@@ -817,7 +836,7 @@ class StreamingPNG(_StreamingImage):
         """Write ``band`` (a :class:`Frame` of whole rows) as rows ``row0 ..``; bands must come in order."""
         self._check_order(row0)
         self._write_scanlines(
-            row0, row0 + band.height, np.ascontiguousarray(pass_image(band, self.pass_name, self.exposure))
+            row0, row0 + band.height, np.ascontiguousarray(png_pixels(band, self.pass_name, self.exposure))
         )
         self.next_row = row0 + band.height
 
@@ -868,6 +887,7 @@ def write_image(
     exposure: float = 0.0,
     pass_name: str = "beauty",
     png_compression: int | None = None,
+    png_filter: int | None = None,
 ) -> Path:
     """Write a frame to ``path`` (.exr: every pass; .png: one pass, 8-bit sRGB).
 
@@ -888,9 +908,14 @@ def write_image(
         For PNG, which of :data:`PASSES` to write; an EXR always holds all of them.
     png_compression : int, optional
         zlib level 0-9 of a PNG; None leaves OpenImageIO's default (6). The
-        pixels are the same at any level: the viewer takes 1, about half the
-        encoding time of 6 for a file half as large again, which loopback
-        carries in well under a millisecond.
+        pixels are the same at any level: the viewer takes 0 on loopback (a
+        stored PNG, written in under 2 ms at 640 x 480) and 1 for other machines.
+    png_filter : int, optional
+        libpng's filter choice, as OpenImageIO's ``png:filter`` (8 none, 16 sub,
+        32 up, 64 average, 128 Paeth, or a sum to choose per row); None leaves
+        OpenImageIO's default. The pixels are the same with any: the viewer takes
+        8 with level 0 and 32 (up) with level 1, which writes a frame in a third of
+        the default's time for a file of the same size.
 
     Returns
     -------
@@ -916,10 +941,40 @@ def write_image(
             spec.attribute("compression", "zip")
             _write_buffer(tmp, spec, data, final)
         else:
-            img = pass_image(frame, pass_name, exposure)
-            spec = _spec(frame.width, frame.height, ["R", "G", "B"], oiio.UINT8, {})
-            spec.attribute("oiio:ColorSpace", "srgb_rec709_scene")
-            if png_compression is not None:
-                spec.attribute("png:compressionLevel", int(png_compression))
-            _write_buffer(tmp, spec, img, final)
+            _write_png(frame, tmp, final, pass_name, exposure, png_compression, png_filter)
     return final
+
+
+def write_png(
+    frame: Frame,
+    path: str | os.PathLike,
+    *,
+    pass_name: str = "beauty",
+    exposure: float = 0.0,
+    png_compression: int | None = None,
+    png_filter: int | None = None,
+) -> Path:
+    """The PNG :func:`write_image` writes, written straight to ``path``: for a scratch file read back at once.
+
+    No temporary file and rename (a reader may see it half-written), so only
+    for a file of one's own, as the viewer's scratch folder: the bytes are
+    those of :func:`write_image` with the same arguments.
+    """
+    if pass_name not in PASSES:
+        raise OutputError(f"--pass: unknown pass {pass_name!r}; use one of {', '.join(PASSES)}")
+    path = Path(path)
+    _write_png(frame, path, path, pass_name, exposure, png_compression, png_filter)
+    return path
+
+
+def _write_png(frame, path: Path, final: Path, pass_name, exposure, compression, png_filter) -> None:
+    import OpenImageIO as oiio
+
+    img = png_pixels(frame, pass_name, exposure)
+    spec = _spec(frame.width, frame.height, ["R", "G", "B"], oiio.UINT8, {})
+    spec.attribute("oiio:ColorSpace", "srgb_rec709_scene")
+    if compression is not None:
+        spec.attribute("png:compressionLevel", int(compression))
+    if png_filter is not None:
+        spec.attribute("png:filter", int(png_filter))
+    _write_buffer(path, spec, img, final)

@@ -37,9 +37,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from .. import srgb8
 from ..edits import SceneDocument, format_key, parse_key, plain
 from ..errors import SceneError
-from ..film import PASSES, Frame, OutputError, write_image
+from ..film import PASSES, Frame, OutputError, write_image, write_png
 from ..options import RenderOptions
 from ..probe import probe_dict, probe_pixel
 from ..resources import TooLargeError
@@ -48,9 +51,15 @@ from ..schedule import render
 
 __all__ = ["FrameResult", "ViewerClosed", "ViewerState"]
 
-#: zlib level of the viewer's PNGs: the pixels are the CLI's at any level, and
-#: level 1 takes about half the time of OpenImageIO's default 6 (docs/viewer.md).
-PNG_COMPRESSION = 1
+#: zlib level and libpng filter of the viewer's PNGs, served over loopback: stored
+#: (level 0, no filter). The pixels are the CLI's at any setting; a stored 640 x 480
+#: frame (900 KiB) is written in under 2 ms where level 1 takes 4-6 ms, and
+#: loopback carries the difference in about a millisecond (docs/viewer.md).
+PNG_LOOPBACK = (0, 8)
+#: ... and served to other machines (``--host``): level 1 with the "up" filter
+#: (each row less the one above), a third of the time of OpenImageIO's default
+#: filtering at that level for a file of the same size (64-130 KiB a frame).
+PNG_NETWORK = (1, 32)
 
 
 class ViewerClosed(Exception):
@@ -104,6 +113,9 @@ class ViewerState:
         self.doc = doc
         self.options = options
         self.threads = threads
+        #: zlib level and libpng filter of the PNGs :meth:`encode` writes: :data:`PNG_LOOPBACK`;
+        #: the server sets :data:`PNG_NETWORK` when it serves other machines.
+        self.png_settings: tuple[int, int] = PNG_LOOPBACK
         self._edits: dict[str, Any] = {}
         self._version = 0
         # Guards _edits, _version, _json, _cancel and _closed: held while an edit
@@ -128,6 +140,9 @@ class ViewerState:
         self._json = self._scene_json_of(self._scene, {})
         self.passes: list[str] = available_passes(self._scene)
         self._tmp = tempfile.TemporaryDirectory(prefix="raycaster-view-", dir=_scratch_dir())
+        # The display transform's table (and its compiled look-up) now, not in the first frame's request.
+        srgb8.table()
+        srgb8.encode_srgb8(np.zeros((1, 1, 3), np.float32))
 
     @classmethod
     def from_file(cls, path: str | os.PathLike, **kwargs) -> ViewerState:
@@ -273,6 +288,9 @@ class ViewerState:
                     if self._version != version:
                         continue  # an edit came in since _current(): render that instead
                     self._cancel = cancel
+                # The last frame is stale now: let it go before rendering, so that its
+                # memory can be used again once no request holds it.
+                self._frame = self._frame_key = None
                 start = time.perf_counter()
                 try:
                     frame = render(scene, w, h, threads=self.threads, options=self.options, cancel=cancel)
@@ -320,9 +338,10 @@ class ViewerState:
     def encode(self, frame: Frame, fmt: str, pass_name: str = "beauty") -> bytes:
         """The bytes of ``frame`` as the CLI writes it: an EXR of every pass, or an 8-bit PNG of one.
 
-        Written by :func:`raycaster.film.write_image` into the viewer's scratch
-        folder and read back, so the pixels are the CLI's; the PNG is only
-        compressed less (:data:`PNG_COMPRESSION`).
+        Written by :func:`raycaster.film.write_image` (a PNG by
+        :func:`raycaster.film.write_png`, its PNG without the rename) into the
+        viewer's scratch folder and read back, so the pixels are the CLI's; the PNG is only
+        compressed otherwise (:attr:`png_settings`).
         """
         if fmt not in ("png", "exr"):
             raise OutputError(f"format: unknown format {fmt!r}; use png or exr")
@@ -334,7 +353,13 @@ class ViewerState:
         os.close(fd)
         path = Path(name)
         try:
-            write_image(frame, path, pass_name=pass_name, png_compression=PNG_COMPRESSION if fmt == "png" else None)
+            if fmt == "png":
+                # Straight into the scratch file, which nobody else reads: write_image's
+                # temporary file, stale-file scan and rename cost about a millisecond.
+                level, png_filter = self.png_settings
+                write_png(frame, path, pass_name=pass_name, png_compression=level, png_filter=png_filter)
+            else:
+                write_image(frame, path)
             return path.read_bytes()
         finally:
             path.unlink(missing_ok=True)
