@@ -130,6 +130,22 @@ def test_profile_render_quick_prints_its_stage_table(tmp_path):
         assert on > 0 and off > 0, scene
 
 
+def test_direct_stages_quick_cuts_the_loop_after_every_stage(tmp_path):
+    from raycaster import kernels
+    from raycaster.accel import capi
+
+    if kernels.get() is None or not capi.available():
+        pytest.skip("direct_stages.py times the direct loop: numba and Embree's C API are needed")
+    out = run_script("direct_stages.py", "--quick", cwd=tmp_path)
+    assert not NON_FINITE.search(out)
+    rows = {r[0]: r[1:] for r in table_rows(out)}
+    stages = {name: cells for name, cells in rows.items() if cells[0] != "ms" and not name.startswith("`render")}
+    cumulative = [value(cells[0]) for cells in stages.values()]
+    # Six cuts of the loop, the whole loop dearer than its first stage alone.
+    assert len(cumulative) == 6 and all(t > 0 for t in cumulative)
+    assert cumulative[-1] > cumulative[0]
+
+
 def test_fresh_memory_quick_prints_both_tables(tmp_path):
     pytest.importorskip("numba")  # it writes memory from two threads at once
     out = run_script("fresh_memory.py", "--quick", cwd=tmp_path)
