@@ -874,19 +874,6 @@ def render_band(
     )  # fmt: skip
 
 
-@inline
-def _miss_pixel(pix, background, color_out, alpha_out, depth_out, normal_out, ambient_out, diffuse_out, specular_out):
-    """A pixel without a hit, as :func:`_write_pixel` writes one (0 + 0 + 0 + 1 * background is the background)."""
-    alpha_out[pix] = 0.0
-    depth_out[pix] = np.inf
-    for c in range(3):
-        ambient_out[pix, c] = 0.0
-        diffuse_out[pix, c] = 0.0
-        specular_out[pix, c] = 0.0
-        color_out[pix, c] = 0.0 + 0.0 + 0.0 + 1.0 * background[c]
-        normal_out[pix, c] = 0.0
-
-
 #: Rows of a packet's lane scratch (:func:`_packet_surface`), 8 lanes each: the inputs of
 #: :func:`surface_core` (ray 6, Embree's t, u, v and Ng 6, corners 9, corner normals 9,
 #: placement 12, flat 1), then its outputs (t, point 3, shading normal 3, geometric normal 3, u, v).
@@ -1044,9 +1031,10 @@ _HIT, _COL, _ALP, _DEP, _NRM = (
 def _packet_film(w, lanes, eye, view_w, background):
     """:func:`_write_pixel` (one sample) for lanes ``0 .. lanes - 1`` of the scratch, into its film rows.
 
-    A lane without a hit (row ``_HIT`` 0) is written as :func:`_miss_pixel`
-    writes one: its terms and normal taken as 0, which the same formulas turn
-    into the miss's values. One loop over the lanes with selects, vectorised;
+    A lane without a hit (row ``_HIT`` 0) is written as :func:`_write_pixel`
+    writes a pixel with no hit (coverage 0, depth inf, colour ``0 + 0 + 0 + 1 *
+    background``): its terms and normal are taken as 0, which the same
+    formulas turn into those values. One loop over the lanes with selects, vectorised;
     the caller copies the rows into the passes.
     """
     for j in range(lanes):
@@ -1076,7 +1064,7 @@ def _packet_film(w, lanes, eye, view_w, background):
 
 @inline
 def _miss_run(p0, p1, background, color_out, alpha_out, depth_out, normal_out, ambient_out, diffuse_out, specular_out):
-    """Pixels ``p0 .. p1 - 1`` written as :func:`_miss_pixel` writes one, a pass at a time (flat passes)."""
+    """Pixels ``p0 .. p1 - 1`` written as misses, as :func:`_packet_film` writes one, a pass at a time (flat passes)."""
     if p1 <= p0:
         return
     alpha_out[p0:p1] = 0.0
@@ -1143,7 +1131,7 @@ def render_band_direct(
         y = top - (top - bottom) * ((r + 0.5) / height)
         yx, yy, yz = y * bvx, y * bvy, y * bvz
         # The culled pixels either side of the span, pass by pass (loops over one
-        # array each, which compile to vector stores), as _miss_pixel writes them.
+        # array each, which compile to vector stores), written as misses.
         _miss_run(
             i * width, i * width + min(max(c0, 0), width), background,
             color_out, alpha_out, depth_out, normal_out, ambient_out, diffuse_out, specular_out,
