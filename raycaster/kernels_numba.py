@@ -1125,6 +1125,7 @@ def render_band_direct(
     words = buf.view(np.int32)
     rays = np.empty((8, 6), np.float32)
     scratch = np.zeros(8 * (PACKET_IN + PACKET_OUT + SHADE_ROWS + FILM_ROWS))
+    lane_g = np.empty(8, np.int64)
     for r in range(row0, row1):
         i = r - row0
         c0, c1 = first[i], last[i]
@@ -1157,12 +1158,16 @@ def render_band_direct(
                     np.float32(0.0), np.float32(np.inf),
                 )  # fmt: skip
             capi.intersect8(scene, buf, valid)
-            # Gather each hit lane's triangle, then the surface record of all 8 at once.
+            # Which lanes hit, decided once (lane_g: the global triangle, -1 for a
+            # miss); each hit lane's triangle gathered; then the surface record of all 8.
             for j in range(lanes):
                 k = words[8 * capi.INST_ID + j]
-                if words[8 * capi.GEOM_ID + j] < 0 or k < 0:
+                hit = words[8 * capi.GEOM_ID + j] >= 0 and k >= 0
+                scratch[_HIT + j] = 1.0 if hit else 0.0
+                lane_g[j] = offsets[k] + words[8 * capi.PRIM_ID + j] if hit else -1
+                if not hit:
                     continue
-                g = offsets[k] + words[8 * capi.PRIM_ID + j]
+                g = lane_g[j]
                 gx, gy, gz = world_normal(
                     normal_matrices, k,
                     np.float64(buf[8 * capi.NG_X + j]), np.float64(buf[8 * capi.NG_Y + j]),
@@ -1182,12 +1187,9 @@ def render_band_direct(
             # The curved lanes refined, and whether every hit lane has one material.
             q0, uniform, any_hit = -1, True, False
             for j in range(lanes):
-                k = words[8 * capi.INST_ID + j]
-                hit = words[8 * capi.GEOM_ID + j] >= 0 and k >= 0
-                scratch[_HIT + j] = 1.0 if hit else 0.0
-                if not hit:
+                g = lane_g[j]
+                if g < 0:
                     continue
-                g = offsets[k] + words[8 * capi.PRIM_ID + j]
                 q = material[g]
                 if not any_hit:
                     q0, any_hit = q, True
@@ -1196,7 +1198,9 @@ def render_band_direct(
                     # As surface_point_uv: the quadric's hit and normal.
                     ox, oy, oz = np.float64(rays[j, 0]), np.float64(rays[j, 1]), np.float64(rays[j, 2])
                     dx, dy, dz = np.float64(rays[j, 3]), np.float64(rays[j, 4]), np.float64(rays[j, 5])
-                    t, sx, sy, sz = refine_lane(curve, k, ox, oy, oz, dx, dy, dz, scratch[344 + j])
+                    t, sx, sy, sz = refine_lane(
+                        curve, words[8 * capi.INST_ID + j], ox, oy, oz, dx, dy, dz, scratch[344 + j]
+                    )
                     scratch[344 + j] = t
                     scratch[352 + j], scratch[360 + j], scratch[368 + j] = ox + t * dx, oy + t * dy, oz + t * dz
                     scratch[376 + j], scratch[384 + j], scratch[392 + j] = sx, sy, sz
@@ -1204,10 +1208,9 @@ def render_band_direct(
                 _packet_shade(scratch, lanes, q0, rho_a, rho_d, rho_s, alpha, power, total_ambient, codes, table)
             elif any_hit:
                 for j in range(lanes):
-                    k = words[8 * capi.INST_ID + j]
-                    if words[8 * capi.GEOM_ID + j] < 0 or k < 0:
+                    g = lane_g[j]
+                    if g < 0:
                         continue
-                    g = offsets[k] + words[8 * capi.PRIM_ID + j]
                     ar, ag, ab, dr, dg, db, sr, sg, sb = shade_lane(
                         scratch[352 + j], scratch[360 + j], scratch[368 + j],
                         scratch[376 + j], scratch[384 + j], scratch[392 + j],
