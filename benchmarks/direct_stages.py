@@ -87,15 +87,7 @@ def main(argv: list[str] | None = None) -> None:
         for row0, row1 in bands:
             out = integrator._band_views(frame, row0, row1)
             _, _, first, last = integrator._band_spans(prep, row0, row1, 1, 0, ctx)
-            kernel(
-                stage, ctx.direct_scene, *integrator._view(prep, ctx), row0, row1, first, last,
-                prep.accel.normal_matrices, prep.offsets, prep.vertex_normals, prep.flat, prep.material,
-                prep.vertices, prep.faces, prep.placement, prep.curved, ctx.curve,
-                prep.rho_a, prep.rho_d, prep.rho_s, prep.alpha, ctx.power, ctx.total_ambient, ctx.codes, ctx.table,
-                ctx.basis[2], prep.scene.image.background,
-                out.color.reshape(-1), out.alpha, out.depth, out.normal.reshape(-1), out.ambient.reshape(-1),
-                out.diffuse.reshape(-1), out.specular.reshape(-1),
-            )  # fmt: skip
+            kernel(stage, *integrator.direct_arguments(prep, ctx, row0, row1, first, last, out))
 
     stages = len(STAGES) + 1  # the last runs the whole loop
     for s in range(stages):

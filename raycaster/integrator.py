@@ -569,6 +569,24 @@ def _band_views(frame: Frame, row0: int, row1: int) -> Frame:
     return frame.rows(row0, row1).map(lambda a: a.reshape((row1 - row0) * a.shape[1], *a.shape[2:]))
 
 
+def direct_arguments(
+    prep: PreparedScene, ctx: _BandContext, row0: int, row1: int, first: np.ndarray, last: np.ndarray, out: Frame
+) -> tuple:
+    """The arguments of ``kernels_numba.render_band_direct`` for rows ``row0 .. row1 - 1`` into the band views ``out``.
+
+    The passes go flat (RGB as (3 N,)), as the kernel takes them.
+    """
+    return (
+        ctx.direct_scene, *_view(prep, ctx), row0, row1, first, last,
+        prep.accel.normal_matrices, prep.offsets, prep.vertex_normals, prep.flat, prep.material,
+        prep.vertices, prep.faces, prep.placement, prep.curved, ctx.curve,
+        prep.rho_a, prep.rho_d, prep.rho_s, prep.alpha, ctx.power, ctx.total_ambient, ctx.codes, ctx.table,
+        ctx.basis[2], prep.scene.image.background,
+        out.color.reshape(-1), out.alpha, out.depth, out.normal.reshape(-1), out.ambient.reshape(-1),
+        out.diffuse.reshape(-1), out.specular.reshape(-1),
+    )  # fmt: skip
+
+
 def _render_band(
     prep: PreparedScene,
     frame: Frame,
@@ -591,15 +609,7 @@ def _render_band(
     out = _band_views(frame, 0, row1 - row0) if local else _band_views(frame, row0, row1)
     if ctx.direct_scene is not None and samples == 1:
         _, _, first, last = _band_spans(prep, row0, row1, samples, seed, ctx)
-        ctx.kern.render_band_direct(
-            ctx.direct_scene, *_view(prep, ctx), row0, row1, first, last,
-            prep.accel.normal_matrices, prep.offsets, prep.vertex_normals, prep.flat, prep.material,
-            prep.vertices, prep.faces, prep.placement, prep.curved, ctx.curve,
-            prep.rho_a, prep.rho_d, prep.rho_s, prep.alpha, ctx.power, ctx.total_ambient, ctx.codes, ctx.table,
-            ctx.basis[2], prep.scene.image.background,
-            out.color.reshape(-1), out.alpha, out.depth, out.normal.reshape(-1), out.ambient.reshape(-1),
-            out.diffuse.reshape(-1), out.specular.reshape(-1),
-        )  # fmt: skip
+        ctx.kern.render_band_direct(*direct_arguments(prep, ctx, row0, row1, first, last, out))
         return  # an untextured scene (the only kind this path sees): its uv pass stays 0
     origins, directions, first, last = _band_rays(prep, row0, row1, samples, seed, ctx)
     if origins.shape[0] == 0:  # culled whole
