@@ -1,11 +1,12 @@
 """The compiled loops (numba); imported by :func:`raycaster.kernels.get` only.
 
 The maths lives in per-lane functions, written once: :func:`exact_hit` (a
-hit's triangle met again in float64), :func:`refine_lane` (a hit on a curved
-primitive part moved onto its quadric), :func:`surface_point` (the surface record
-of one hit), :func:`shade_lane` (the lecture's model at one point, every light)
-and :func:`_write_pixel` (the box filter's last step). Every compiled path is a
-loop around them:
+hit's triangle met again in float64) inside :func:`surface_core` (the surface
+record of one hit, which :func:`surface_point_uv` gathers the triangle for),
+:func:`refine_lane` (a hit on a curved primitive part moved onto its quadric),
+:func:`_toward_light` and :func:`_phong` (the lecture's model for one light,
+which :func:`shade_lane` sums over every light) and :func:`_write_pixel` (the
+box filter's last step). Every compiled path is a loop around them:
 
 - :func:`surface`, :func:`shade` and :func:`film`, the unfused stages of
   :func:`raycaster.integrator.trace` and :func:`~raycaster.integrator.shade_surface`
@@ -509,7 +510,7 @@ def refine_lane(curve, k, ox, oy, oz, dx, dy, dz, t_hint):
 
 
 @inline
-def surface_point(
+def surface_point_uv(
     k, prim, t, u, v, gx, gy, gz, ox, oy, oz, dx, dy, dz, offsets, vertex_normals, flat, vertices, faces, placement,
     curved, curve,
 ):  # fmt: skip
@@ -518,22 +519,10 @@ def surface_point(
     ``k, prim``: the object and its triangle Embree reports; ``t, u, v, g``:
     its answer (float64), met again in float64 (:func:`exact_hit`); ``o, d``:
     the ray (float64 of the float32 traced). Returns ``g, t, point (3),
-    shading normal (3), geometric normal (3)``, ``g`` the global triangle
-    index; both normals are turned to face the viewer.
+    shading normal (3), geometric normal (3), u, v``: ``g`` the global
+    triangle index, both normals turned to face the viewer, ``u, v`` the
+    barycentrics on ``faces[g]`` (for texture coordinates).
     """
-    g, t, px, py, pz, sx, sy, sz, gx, gy, gz, _, _ = surface_point_uv(
-        k, prim, t, u, v, gx, gy, gz, ox, oy, oz, dx, dy, dz, offsets, vertex_normals, flat, vertices, faces, placement,
-        curved, curve,
-    )  # fmt: skip
-    return g, t, px, py, pz, sx, sy, sz, gx, gy, gz
-
-
-@inline
-def surface_point_uv(
-    k, prim, t, u, v, gx, gy, gz, ox, oy, oz, dx, dy, dz, offsets, vertex_normals, flat, vertices, faces, placement,
-    curved, curve,
-):  # fmt: skip
-    """:func:`surface_point` and the hit's barycentric ``u, v`` on ``faces[g]`` (for its texture coordinates)."""
     g = offsets[k] + prim
     corners, normals, m = _corners(g, k, vertices, faces, vertex_normals, placement)
     t, px, py, pz, sx, sy, sz, gx, gy, gz, u, v = surface_core(
