@@ -870,8 +870,9 @@ PACKET_IN, PACKET_OUT = 43, 12
 
 
 @inline
-def _packet_gather(w, j, ray, hit, corners, normals, m, flat):
-    """Lane ``j``'s inputs of :func:`surface_core` into the scratch ``w`` (row ``f``, lane ``j``: ``w[8 f + j]``)."""
+def _packet_gather(w, j, ray, hit, corners, normals, flat):
+    """Lane ``j``'s inputs of :func:`surface_core` into the scratch ``w`` (row ``f``, lane ``j``: ``w[8 f + j]``),
+    but for the placement rows (:func:`_packet_place`)."""
     for f in range(6):
         w[8 * f + j] = ray[f]
     for f in range(6):
@@ -879,9 +880,14 @@ def _packet_gather(w, j, ray, hit, corners, normals, m, flat):
     for f in range(9):
         w[8 * (12 + f) + j] = corners[f]
         w[8 * (21 + f) + j] = normals[f]
-    for f in range(12):
-        w[8 * (30 + f) + j] = m[f]
     w[8 * 42 + j] = 1.0 if flat else 0.0
+
+
+@inline
+def _packet_place(w, j, k, placement):
+    """Object ``k``'s placement (12) into the scratch's placement rows at lane ``j``."""
+    for f in range(12):
+        w[8 * (30 + f) + j] = placement[k, f // 4, f % 4]
 
 
 @inline
@@ -1115,6 +1121,11 @@ def render_band_direct(
     rays = np.empty((8, 6), np.float32)
     scratch = np.zeros(8 * (PACKET_IN + PACKET_OUT + SHADE_ROWS + FILM_ROWS))
     lane_g = np.empty(8, np.int64)
+    # Which object's placement fills the placement rows of all 8 lanes (-1: none, or
+    # mixed). Most packets hit one object, and then the rows are written only when
+    # that object changes: 12 stores a lane fewer, and their loads in
+    # _packet_surface no longer wait on just-made stores (about 20 ms per Mpix here).
+    placed = -1
     for r in range(row0, row1):
         i = r - row0
         c0, c1 = first[i], last[i]
@@ -1149,6 +1160,20 @@ def render_band_direct(
             capi.intersect8(scene, buf, valid)
             # Which lanes hit, decided once (lane_g: the global triangle, -1 for a
             # miss); each hit lane's triangle gathered; then the surface record of all 8.
+            # First, whether the hits are all on one object, k0 (for the placement rows).
+            k0, one_object = -1, True
+            for j in range(lanes):
+                k = words[8 * capi.INST_ID + j]
+                hit = words[8 * capi.GEOM_ID + j] >= 0 and k >= 0
+                if hit:
+                    k0 = k if k0 < 0 else k0
+                    one_object = one_object and k == k0
+            if one_object and k0 >= 0 and k0 != placed:
+                for j in range(8):
+                    _packet_place(scratch, j, k0, placement)
+                placed = k0
+            elif not one_object:
+                placed = -1
             for j in range(lanes):
                 k = words[8 * capi.INST_ID + j]
                 hit = words[8 * capi.GEOM_ID + j] >= 0 and k >= 0
@@ -1156,6 +1181,8 @@ def render_band_direct(
                 lane_g[j] = offsets[k] + words[8 * capi.PRIM_ID + j] if hit else -1
                 if not hit:
                     continue
+                if not one_object:
+                    _packet_place(scratch, j, k, placement)
                 g = lane_g[j]
                 gx, gy, gz = world_normal(
                     normal_matrices, k,
@@ -1170,8 +1197,8 @@ def render_band_direct(
                     np.float64(buf[8 * capi.TFAR + j]), np.float64(buf[8 * capi.U + j]),
                     np.float64(buf[8 * capi.V + j]), np.float64(gx), np.float64(gy), np.float64(gz),
                 )  # fmt: skip
-                corners, normals, m = _corners(g, k, vertices, faces, vertex_normals, placement)
-                _packet_gather(scratch, j, ray, hit, corners, normals, m, flat[g])
+                corners, normals, _ = _corners(g, k, vertices, faces, vertex_normals, placement)
+                _packet_gather(scratch, j, ray, hit, corners, normals, flat[g])
             _packet_surface(scratch)
             # The curved lanes refined, and whether every hit lane has one material.
             q0, uniform, any_hit = -1, True, False
