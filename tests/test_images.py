@@ -13,6 +13,16 @@ and none may exceed idiff's hardfail 0.012. That leaves room for float rounding
 that differs between numpy builds and CPUs (fused multiply-adds, for one), not
 for a changed picture. Depth, inf on a miss, is compared apart: the same misses,
 and a relative error under 1e-5 elsewhere, with the same 0.02% allowance.
+
+One kind of pixel is excused first: a ray exactly through an edge shared by two
+triangles meets both at the same point, and which of the two Embree names
+depends on its traversal order and on the CPU kernel it dispatches to (an AVX2
+machine of this project's kind names the other wall along room.toml's corner,
+whose diagonal runs through a line of pixel centres, than the machine the
+reference was made on). A failing pixel is excused only if its ray, met again in
+float64 here (Moller-Trumbore on the world-space triangle the render names),
+passes within :data:`EDGE` of one of that triangle's edges, and at most
+:data:`MAX_EDGE_TIES` of a scene's pixels may be.
 """
 
 from __future__ import annotations
@@ -42,6 +52,35 @@ FAIL = 1e-5
 #: idiff's default: the share of pixels, in percent, that may fail.
 FAIL_PERCENT = 0.02
 SCENE_NAMES = sorted(p.stem for p in SCENES.glob("*.toml"))
+#: A ray this close to an edge of its triangle, in float64 barycentrics, is an edge tie.
+EDGE = 1e-5
+#: The most pixels of a scene, as a share, that may be excused as edge ties.
+MAX_EDGE_TIES = 0.005
+
+
+def edge_ties(scene, width: int, height: int, candidates: np.ndarray) -> np.ndarray:
+    """Which ``candidates`` pixels' rays meet the triangle the render names within :data:`EDGE` of an edge."""
+    prep = raycaster.prepare(scene, width, height)
+    ties = np.zeros_like(candidates)
+    for row, col in zip(*np.nonzero(candidates), strict=True):
+        origin, direction = scene.camera.pixel_ray(row, col, width, height)
+        hit = raycaster.shade_ray(scene, origin, direction, prepared=prep)
+        if not hit.hit:
+            continue
+        m = scene.objects[hit.object].transform
+        p0, p1, p2 = prep.vertices[prep.faces[prep.offsets[hit.object] + hit.triangle]] @ m[:3, :3].T + m[:3, 3]
+        o = np.asarray(origin, np.float64)
+        d = np.asarray(direction, np.float64)
+        e1, e2 = p1 - p0, p2 - p0
+        h = np.cross(d, e2)
+        det = e1 @ h
+        if det == 0.0:
+            continue
+        s_ = o - p0
+        u = (s_ @ h) / det
+        v = (d @ np.cross(s_, e1)) / det
+        ties[row, col] = min(u, v, 1.0 - u - v) <= EDGE
+    return ties
 
 
 def test_every_scene_has_a_reference():
@@ -75,12 +114,23 @@ def test_scene_matches_reference(name):
     # docs/design.md, "Output"); Frame.color has the background where coverage is short.
     bg = np.asarray(scene.image.background, np.float32)
     over_nothing = frame.color - (np.float32(1) - frame.alpha[..., None]) * bg
+    images = {}
     for label, chans in CHANNELS.items():
         ref = read_image(ref_path, chans)
         img = {"beauty": over_nothing, "alpha": frame.alpha[..., None]}.get(label)
         if img is None:
             img = getattr(frame, label)
         assert_finite(img, ref)
+        images[label] = (ref, img)
+    # The edge ties (module docstring), found among the pixels that fail, then
+    # compared as equal to the reference.
+    failing = np.zeros((h, w), bool)
+    for ref, img in images.values():
+        failing |= (np.abs(img.astype(np.float64) - ref) > FAIL).any(axis=-1)
+    ties = edge_ties(scene, w, h, failing) if failing.mean() * 100 > FAIL_PERCENT else np.zeros_like(failing)
+    assert ties.mean() <= MAX_EDGE_TIES, f"{int(ties.sum())} edge-tie pixels, over {MAX_EDGE_TIES:.1%}"
+    for label, (ref, img) in images.items():
+        img = np.where(ties[..., None], ref, img)
         result = compare_arrays(ref, img, fail=FAIL, fail_percent=FAIL_PERCENT)
         if not result.passed:
             failures.append(f"{label}: {result.summary()}")
@@ -90,7 +140,7 @@ def test_scene_matches_reference(name):
     assert (ref_z[miss] == np.inf).all() and (ref_z[~miss] > 0).all()  # +inf only, and only on a miss
     with np.errstate(invalid="ignore"):  # inf - inf where both miss; masked out below
         rel = np.abs(frame.depth - ref_z) / ref_z
-    bad = (miss != np.isinf(frame.depth)) | (~miss & ~(rel <= FAIL))
+    bad = ((miss != np.isinf(frame.depth)) | (~miss & ~(rel <= FAIL))) & ~ties
     if bad.mean() * 100 > FAIL_PERCENT:
         failures.append(f"depth: {int(bad.sum())} pixels differ (misses, or relative error over {FAIL})")
     if failures:
