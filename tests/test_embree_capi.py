@@ -106,6 +106,21 @@ def ray_triangle_t(o, d, p0, p1, p2):
     return t, b1, b2
 
 
+#: Embree's robust triangle test is float32 arithmetic whose rounding depends on the
+#: kernel its CPU dispatch picks: an analytic t = 1.5 came back as 1.4999999 (one
+#: float32 ulp) on an AVX2 machine of this project's kind, and exactly on another.
+#: So analytic t, u and v are met to a few ulps here, not to the bit.
+ULPS = 4
+
+
+def assert_f32(actual, expected, ulps: int = ULPS) -> None:
+    """``actual`` (float32) within ``ulps`` float32 spacings of the analytic ``expected`` (non-zero)."""
+    got = np.asarray(actual, np.float64)
+    want = np.asarray(expected, np.float64)
+    tol = ulps * np.spacing(np.abs(want).astype(np.float32)).astype(np.float64)
+    assert got.shape == want.shape and (np.abs(got - want) <= tol).all(), (got, want)
+
+
 @pytest.fixture(scope="module")
 def device():
     with ec.Device() as d:
@@ -163,15 +178,15 @@ def test_intersect1_words_and_accessors(device):
     geom, inst, prim = one(bvh.handle, buf, o, d)
     words = buf.view(np.int32)
     assert (geom, inst, prim) == (0, -1, 0)
-    assert buf[ec.TFAR] == 1.5  # z: 3 - 2 t = 0
-    assert (buf[ec.U], buf[ec.V]) == (0.25, 0.5)  # p = (1-u-v) p0 + u p1 + v p2
+    assert_f32(buf[ec.TFAR], 1.5)  # z: 3 - 2 t = 0
+    assert_f32([buf[ec.U], buf[ec.V]], [0.25, 0.5])  # p = (1-u-v) p0 + u p1 + v p2
     np.testing.assert_array_equal(buf[ec.NG_X : ec.NG_Z + 1], [0, 0, 1])  # (p1 - p0) x (p2 - p0)
     assert words[ec.MASK] == -1 and words[ec.INST_PRIM_ID] == -1
     assert (buf[21:] == 12345.0).all()
 
     geom, inst, prim = one(top.handle, buf, o, d)
     assert (geom, inst, prim) == (0, 1, 0)  # the nearer copy, at z = 1
-    assert buf[ec.TFAR] == 1.0
+    assert_f32(buf[ec.TFAR], 1.0)
     assert words[ec.INST_PRIM_ID] == 0
     assert (buf[21:] == 12345.0).all()
 
@@ -393,7 +408,7 @@ def test_update_transforms_moves_hits_without_rebuilding(device):
     top.set_instances([(bvh, up)])
     origins = np.array([[0.2, 0.3, 5.0], [-0.5, 0.6, 5.0]], np.float32)
     directions = np.array([[0, 0, -2.0], [0, 0, -2.0]], np.float32)
-    np.testing.assert_array_equal(capi_run(top.handle, origins, directions)["tfar"], [2.0, 2.0])  # (5 - 1) / 2
+    assert_f32(capi_run(top.handle, origins, directions)["tfar"], [2.0, 2.0])  # (5 - 1) / 2
 
     moved = up.copy()
     moved[:3, 3] = [0.0, 0.0, -0.5]  # the plane drops by 1.5: t grows by 1.5 / |d| = 0.75
@@ -402,7 +417,7 @@ def test_update_transforms_moves_hits_without_rebuilding(device):
         _ = top.handle
     top.commit()
     out = capi_run(top.handle, origins, directions)
-    np.testing.assert_array_equal(out["tfar"], [2.75, 2.75])
+    assert_f32(out["tfar"], [2.75, 2.75])
     assert (out["instID"] == 0).all()
     assert bvh.handle == handle_before
 
@@ -477,7 +492,8 @@ def test_non_finite_transform_refused(device, xfm):
         top.update_transforms([xfm])
     # Nothing changed: the identity instance still answers.
     out = capi_run(top.handle, [[0.2, 0.2, 1.0]], [[0, 0, -1.0]])
-    assert out["instID"][0] == 0 and out["tfar"][0] == 1.0
+    assert out["instID"][0] == 0
+    assert_f32(out["tfar"][0], 1.0)
 
 
 @pytest.mark.parametrize(
@@ -571,7 +587,7 @@ def test_bvh_kept_alive_by_instance_scene(device):
 
     top = build()
     gc.collect()
-    assert capi_run(top.handle, [[0.2, 0.2, 1.0]], [[0, 0, -1.0]])["tfar"][0] == 1.0
+    assert_f32(capi_run(top.handle, [[0.2, 0.2, 1.0]], [[0, 0, -1.0]])["tfar"][0], 1.0)
 
 
 # --------------------------------------------------------------------------- threads and caching
@@ -606,7 +622,8 @@ def test_cached_kernel_in_fresh_processes(tmp_path):
         from raycaster.accel import capi as ec
         bvh = ec.TriangleBVH(ec.Device(threads=1), [[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])
         out = ec.intersect(bvh.handle, [[0.25, 0.25, 2.0]], [[0.0, 0.0, -4.0]])
-        assert out["tfar"][0] == 0.5 and out["primID"][0] == 0, out
+        # 0.5 to a few float32 ulps, as assert_f32 allows (Embree's rounding is its CPU kernel's).
+        assert abs(out["tfar"][0] - 0.5) <= 4 * np.spacing(np.float32(0.5)) and out["primID"][0] == 0, out
         print(sum(ec.intersect_batch.stats.cache_hits.values()), sum(ec.intersect_batch.stats.cache_misses.values()))
         """
     )
@@ -619,3 +636,78 @@ def test_cached_kernel_in_fresh_processes(tmp_path):
 
     assert run() == (0, 1)  # compiled, and written to the cache
     assert run() == (1, 0)  # loaded from it
+
+
+# --------------------------------------------------------------------------- packets of 8, coherent
+
+
+@ec.jit
+def _packets(scene, origins, directions, geom, inst, prim, tfar):
+    """Rays in packets of 8 consecutive ones, ``rtcIntersect8`` with the coherent flag, as the direct loop calls it."""
+    buf, valid = ec.aligned_packet8()
+    args = ec.coherent_arguments()
+    words = buf.view(np.int32)
+    n = origins.shape[0]
+    for base in range(0, n, 8):
+        lanes = min(8, n - base)
+        for j in range(8):
+            valid[j] = -1 if j < lanes else 0
+            if j < lanes:
+                i = base + j
+                ec.packet8_ray(
+                    buf, j, origins[i, 0], origins[i, 1], origins[i, 2],
+                    directions[i, 0], directions[i, 1], directions[i, 2], np.float32(0.0), np.float32(np.inf),
+                )  # fmt: skip
+        ec.intersect8(scene, buf, valid, args)
+        for j in range(lanes):
+            geom[base + j] = words[8 * ec.GEOM_ID + j]
+            inst[base + j] = words[8 * ec.INST_ID + j]
+            prim[base + j] = words[8 * ec.PRIM_ID + j]
+            tfar[base + j] = buf[8 * ec.TFAR + j]
+
+
+def packets_run(handle, origins, directions) -> dict:
+    n = len(origins)
+    out = {k: np.empty(n, np.int32) for k in ("geomID", "instID", "primID")}
+    out["tfar"] = np.empty(n, np.float32)
+    _packets(handle, origins, directions, out["geomID"], out["instID"], out["primID"], out["tfar"])
+    return out
+
+
+def pinhole(side: int, eye, fov_deg: float = 40.0):
+    """(side^2, 3) float32 rays of a pinhole camera at ``eye`` looking down -z, row-major: neighbours in a row."""
+    half = np.tan(np.radians(fov_deg) / 2)
+    s = ((np.arange(side) + 0.5) / side * 2 - 1) * half
+    x, y = np.meshgrid(s, -s)
+    d = np.stack([x, y, -np.ones_like(x)], axis=-1).reshape(-1, 3)
+    return np.broadcast_to(np.asarray(eye, np.float32), d.shape).copy(), d.astype(np.float32)
+
+
+@pytest.mark.parametrize("rays", ["camera inside", "camera outside", "random"])
+def test_coherent_packets_find_the_single_rays_hits(instanced_and_world, rng, rays):
+    """``intersect8`` with the coherent flag names the triangle ``rtcIntersect1`` names, ray for ray.
+
+    The flag only chooses Embree's traversal for rays that travel together, as
+    a camera's do; it must not change an answer, for such rays (the camera
+    inside the sphere: every ray hits; outside: hits, misses and silhouettes)
+    or for rays that do not travel together at all (random ones, still in
+    packets of 8). Through an instance with a rotation, non-uniform scale and
+    translation, as the direct loop traces.
+    """
+    top, world, faces = instanced_and_world.top, instanced_and_world.world, instanced_and_world.faces
+    if rays == "random":
+        origins, directions = rays_at(rng, 40_000, T_OFFSET, 8.0, 2.0)
+    else:
+        eye = T_OFFSET if rays == "camera inside" else T_OFFSET + np.array([0.0, 0.0, 9.0])
+        origins, directions = pinhole(256, eye)
+    got, want = packets_run(top.handle, origins, directions), capi_run(top.handle, origins, directions)
+    hit = want["geomID"] >= 0
+    assert hit.mean() > (0.999 if rays == "camera inside" else 0.05) and (rays == "camera inside" or (~hit).any())
+    np.testing.assert_array_equal(got["geomID"], want["geomID"])
+    np.testing.assert_array_equal(got["instID"], want["instID"])
+    # A ray exactly through an edge may name either neighbour: both must be real hits at that t.
+    differ = hit & (got["primID"] != want["primID"])
+    assert differ.sum() <= 4, f"{differ.sum()} rays name another triangle"
+    assert_valid_hits(origins, directions, world, faces, got, hit)
+    np.testing.assert_allclose(got["tfar"][hit], want["tfar"][hit], rtol=1e-5)
+    assert (got["tfar"][~hit] == np.inf).all()
