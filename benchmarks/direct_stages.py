@@ -37,7 +37,7 @@ from raycaster import kernels_numba as kn  # noqa: E402
 
 #: (marker line of the kernel, the stage that ends there); a cut goes after each.
 STAGES = [
-    ("            capi.intersect8(scene, buf, valid)\n", "camera rays (and the culled pixels)"),
+    ("            capi.intersect8(scene, buf, valid, coherent)\n", "camera rays (and the culled pixels)"),
     ("            # Which lanes hit, decided once (lane_g: the global triangle, -1 for a\n", "Embree's query"),
     ("            # The curved lanes refined, and whether every hit lane has one material.\n", "surface record"),
     ("            if any_hit and uniform:\n", "refinement, material check"),

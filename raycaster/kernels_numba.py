@@ -1084,6 +1084,13 @@ def _copy_rgb(w, row, out, pix0, lanes):
         out[3 * (pix0 + j) + 2] = w[row + 16 + j]
 
 
+#: A hit this close to an edge of its triangle, in barycentrics, is traced again by
+#: itself (:func:`render_band_direct`): a tie with the neighbour there is decided as a
+#: single ray decides it. Embree's float32 barycentrics are good to about 1e-7 of
+#: the triangle; the lanes this catches are about 0.1 % of the hits.
+EDGE_BARYCENTRIC = np.float32(1e-4)
+
+
 @jit
 def render_band_direct(
     scene, perspective, basis, window, near, width, height, offset, row0, row1, first, last,
@@ -1117,6 +1124,8 @@ def render_band_direct(
     bvx, bvy, bvz = basis[1, 0], basis[1, 1], basis[1, 2]
     nwx, nwy, nwz = near * basis[2, 0], near * basis[2, 1], near * basis[2, 2]
     buf, valid = capi.aligned_packet8()
+    coherent = capi.coherent_arguments()
+    single = capi.aligned_rayhit()
     words = buf.view(np.int32)
     rays = np.empty((8, 6), np.float32)
     scratch = np.zeros(8 * (PACKET_IN + PACKET_OUT + SHADE_ROWS + FILM_ROWS))
@@ -1157,7 +1166,27 @@ def render_band_direct(
                     buf, j, rays[j, 0], rays[j, 1], rays[j, 2], rays[j, 3], rays[j, 4], rays[j, 5],
                     np.float32(0.0), np.float32(np.inf),
                 )  # fmt: skip
-            capi.intersect8(scene, buf, valid)
+            capi.intersect8(scene, buf, valid, coherent)
+            # A hit on (or within rounding of) a triangle's edge may tie with the
+            # neighbour across it, and the coherent traversal may name the other one
+            # of the two than a single ray's does. Those few lanes are traced again one
+            # by one, so that every path names the triangle rtcIntersect1 names.
+            for j in range(lanes):
+                if valid[j] != 0 and words[8 * capi.GEOM_ID + j] >= 0:
+                    u, v = buf[8 * capi.U + j], buf[8 * capi.V + j]
+                    if min(u, v, np.float32(1.0) - u - v) < EDGE_BARYCENTRIC:
+                        capi.retrace_lane(
+                            scene,
+                            buf,
+                            j,
+                            single,
+                            rays[j, 0],
+                            rays[j, 1],
+                            rays[j, 2],
+                            rays[j, 3],
+                            rays[j, 4],
+                            rays[j, 5],
+                        )
             # Which lanes hit, decided once (lane_g: the global triangle, -1 for a
             # miss); each hit lane's triangle gathered; then the surface record of all 8.
             # First, whether the hits are all on one object, k0 (for the placement rows).

@@ -743,15 +743,53 @@ def packet8_ray(buf, j, ox, oy, oz, dx, dy, dz, tnear, tfar):
     words[8 * INST_PRIM_ID + j] = -1
 
 
+#: ``RTC_RAY_QUERY_FLAG_COHERENT`` (``rtcore_ray.h``): the rays of a query are coherent.
+RAY_QUERY_FLAG_COHERENT = 1 << 16
+
+
 @inline
-def intersect8(scene, buf, valid):
+def coherent_arguments():
+    """An ``RTCIntersectArguments`` for coherent rays: (16,) int32, 8-byte aligned, for :func:`intersect8`.
+
+    As ``rtcInitIntersectArguments`` makes it (every feature, Embree's default
+    query context, no filter or intersect callback: null pointers) but with
+    the flag :data:`RAY_QUERY_FLAG_COHERENT`. The struct is ``flags`` (int32),
+    ``feature_mask`` (uint32), then three pointers (``context``, ``filter``,
+    ``intersect``), 32 bytes; the rest is room for a build with the optional
+    ``minWidthDistanceFactor``.
+    """
+    args = np.zeros(8, np.int64).view(np.int32)
+    args[0] = RAY_QUERY_FLAG_COHERENT
+    args[1] = -1  # RTC_FEATURE_FLAG_ALL, 0xffffffff
+    return args
+
+
+@inline
+def intersect8(scene, buf, valid, args):
     """``rtcIntersect8`` on the lanes of ``buf`` whose ``valid`` word is -1 (the others 0).
 
-    Primary rays through neighbouring pixels share most of their traversal: a
-    packet of 8 traced 18 % faster here than the same rays one by one, with the
-    same hits (``benchmarks/throughput.py``; ``tests/test_embree_capi.py``).
+    ``args``: :func:`coherent_arguments`. Primary rays through neighbouring
+    pixels share most of their traversal: a packet of 8 traced 18 % faster
+    here than the same rays one by one, and Embree's packet traversal for
+    coherent rays (the flag) takes half the time again, 65 against 140 ms for
+    the 1 Mpix full frame of ``benchmarks/direct_stages.py``; the hits are the
+    same (``tests/test_embree_capi.py``).
     """
-    _rtc_intersect8(valid.ctypes.data, scene, buf.ctypes.data, 0)
+    _rtc_intersect8(valid.ctypes.data, scene, buf.ctypes.data, args.ctypes.data)
+
+
+@inline
+def retrace_lane(scene, buf, j, single, ox, oy, oz, dx, dy, dz):
+    """Lane ``j`` of the packet ``buf`` traced again alone (:func:`intersect1` into ``single``), its answer copied in.
+
+    Every field of the hit is replaced: ids, ``tfar``, ``u``, ``v`` and ``Ng``.
+    """
+    intersect1(scene, single, ox, oy, oz, dx, dy, dz, np.float32(0.0), np.float32(np.inf))
+    words, one = buf.view(np.int32), single.view(np.int32)
+    for f in (GEOM_ID, INST_ID, PRIM_ID, INST_PRIM_ID):
+        words[8 * f + j] = one[f]
+    for f in (TFAR, U, V, NG_X, NG_Y, NG_Z):
+        buf[8 * f + j] = single[f]
 
 
 @inline
