@@ -1087,7 +1087,7 @@ def _copy_rgb(w, row, out, pix0, lanes):
 #: A hit this close to an edge of its triangle, in barycentrics, is traced again by
 #: itself (:func:`render_band_direct`): a tie with the neighbour there is decided as a
 #: single ray decides it. Embree's float32 barycentrics are good to about 1e-7 of
-#: the triangle; the lanes this catches are about 0.1 % of the hits.
+#: the triangle; the lanes this catches are about 0.06 % of the hits (``benchmarks/embree_capi.py``).
 EDGE_BARYCENTRIC = np.float32(1e-4)
 
 
@@ -1104,9 +1104,12 @@ def render_band_direct(
     pixel. Per row ``r`` of ``row0 .. row1 - 1``, the pixels outside
     the cull's span ``first[i] .. last[i] - 1`` are misses; those inside go to
     Embree eight neighbours at a time (``rtcIntersect8``,
-    :func:`raycaster.accel.capi.intersect8`: coherent primary rays share their
-    traversal), each the ray of :func:`centre_rays` (the same arithmetic,
-    rounded to the same float32). The packet is then worked on a stage at a
+    :func:`raycaster.accel.capi.intersect8` with Embree's flag for coherent
+    rays: primary rays share their traversal), each the ray of
+    :func:`centre_rays` (the same arithmetic, rounded to the same float32); a
+    hit within :data:`EDGE_BARYCENTRIC` of an edge is traced again alone, so
+    that a tie across a shared edge goes as a single ray's does. The packet is
+    then worked on a stage at a
     time over its lanes, in a scratch of rows of 8 (so that LLVM vectorises
     each stage's loop): the surface record (:func:`_packet_surface`), the
     curved lanes refined (:func:`refine_lane`), the shading
