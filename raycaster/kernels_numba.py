@@ -1135,8 +1135,8 @@ def render_band_direct(
     lane_g = np.empty(8, np.int64)
     # Which object's placement fills the placement rows of all 8 lanes (-1: none, or
     # mixed). Most packets hit one object, and then the rows are written only when
-    # that object changes: 12 stores a lane fewer, and their loads in
-    # _packet_surface no longer wait on just-made stores (about 20 ms per Mpix here).
+    # that object changes: 12 stores a lane fewer (the surface record's stage went
+    # from 57 to 43-47 ms per Mpix, docs/performance.md).
     placed = -1
     for r in range(row0, row1):
         i = r - row0

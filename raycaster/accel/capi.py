@@ -771,9 +771,11 @@ def intersect8(scene, buf, valid, args):
     ``args``: :func:`coherent_arguments`. Primary rays through neighbouring
     pixels share most of their traversal: a packet of 8 traced 18 % faster
     here than the same rays one by one, and Embree's packet traversal for
-    coherent rays (the flag) takes half the time again, 65 against 140 ms for
-    the 1 Mpix full frame of ``benchmarks/direct_stages.py``; the hits are the
-    same (``tests/test_embree_capi.py``).
+    coherent rays (the flag) takes less than half the time again: Embree's
+    stage of ``benchmarks/direct_stages.py``'s 1 Mpix full frame went from
+    134-145 to 58-63 ms. The hits are the same
+    (``tests/test_embree_capi.py``), but for which of two triangles a ray
+    exactly through their shared edge names (``kernels_numba.EDGE_BARYCENTRIC``).
     """
     _rtc_intersect8(valid.ctypes.data, scene, buf.ctypes.data, args.ctypes.data)
 
