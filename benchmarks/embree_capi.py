@@ -17,8 +17,8 @@ both. Meshes: subdivision 5 (20,480 triangles) and 8 (1,310,720).
    rays; ``intersect_batch`` through an ``InstanceScene`` (identity, and the
    rotation + scale + translation the tests use, with the rays moved to match)
    against the direct BVH; two threads over halves.
-   Then packets of 8 neighbouring rays (``rtcIntersect8``, as the direct loop
-   calls it) through the identity instance, with Embree's default arguments
+   Then packets of 8 neighbouring rays (``intersect_packets``: ``rtcIntersect8``
+   as the direct loop calls it) through the identity instance, with Embree's default arguments
    (incoherent) and with ``RTC_RAY_QUERY_FLAG_COHERENT``, from outside the
    sphere and from its centre; with the share of hits within the direct loop's
    ``EDGE_BARYCENTRIC`` of an edge (the lanes it traces again alone).
@@ -113,52 +113,28 @@ def trace(handle, origins, directions, out):
     ec.intersect_batch(handle, origins, directions, *out)
 
 
-@ec.jit
-def _packets(handle, origins, directions, args_ptr, prim, edge):
-    """Rays in packets of 8 consecutive ones (neighbours along a row), ``rtcIntersect8`` with ``args_ptr``.
-
-    ``prim`` gets each ray's primID; ``edge`` whether its hit lies within
-    ``kernels_numba.EDGE_BARYCENTRIC`` of an edge of its triangle (the lanes the
-    direct loop traces again alone).
-    """
-    buf, valid = ec.aligned_packet8()
-    words = buf.view(np.int32)
-    n = origins.shape[0]
-    for base in range(0, n, 8):
-        lanes = min(8, n - base)
-        for j in range(8):
-            valid[j] = -1 if j < lanes else 0
-            if j < lanes:
-                i = base + j
-                ec.packet8_ray(
-                    buf, j, origins[i, 0], origins[i, 1], origins[i, 2],
-                    directions[i, 0], directions[i, 1], directions[i, 2], np.float32(0.0), np.float32(np.inf),
-                )  # fmt: skip
-        ec._rtc_intersect8(valid.ctypes.data, handle, buf.ctypes.data, args_ptr)
-        for j in range(lanes):
-            prim[base + j] = words[8 * ec.PRIM_ID + j]
-            u, v = buf[8 * ec.U + j], buf[8 * ec.V + j]
-            edge[base + j] = words[8 * ec.GEOM_ID + j] >= 0 and min(u, v, np.float32(1.0) - u - v) < EDGE
-
-
 def packet_table(handle, views: dict, repeats: int) -> None:
-    """rtcIntersect8 packets without arguments (Embree's default: incoherent) and with the coherent flag."""
-    coherent = np.zeros(8, np.int64).view(np.int32)
-    coherent[0], coherent[1] = ec.RAY_QUERY_FLAG_COHERENT, -1  # as ec.coherent_arguments() makes it
+    """``intersect_packets`` without arguments (Embree's default: incoherent) and with the coherent flag.
+
+    Also the share of hits within the direct loop's ``EDGE_BARYCENTRIC`` of an
+    edge of their triangle, the lanes it traces again alone (the same float32 test).
+    """
     print(
         "\n| packets of 8 (rtcIntersect8), 1 thread | incoherent (no arguments) ms | coherent flag ms | ratio "
         "| primIDs identical | hits near an edge (traced again) |"
     )
     print("| --- | ---: | ---: | ---: | --- | ---: |")
     for label, (o, d) in views.items():
-        n = len(o)
-        p0, p1, edge = np.empty(n, np.int32), np.empty(n, np.int32), np.empty(n, np.bool_)
-        t_inc = best_time(lambda o=o, d=d, p=p0, e=edge: _packets(handle, o, d, 0, p, e), repeats)
-        t_coh = best_time(lambda o=o, d=d, p=p1, e=edge: _packets(handle, o, d, coherent.ctypes.data, p, e), repeats)
-        hits = max(int((p1 >= 0).sum()), 1)
+        incoherent, coherent = outputs(len(o)), outputs(len(o))
+        t_inc = best_time(lambda o=o, d=d, out=incoherent: ec.intersect_packets(handle, o, d, False, *out), repeats)
+        t_coh = best_time(lambda o=o, d=d, out=coherent: ec.intersect_packets(handle, o, d, True, *out), repeats)
+        geom, _, prim, u, v, _, _ = coherent
+        hit = geom >= 0
+        edge = hit & (np.minimum(np.minimum(u, v), np.float32(1.0) - u - v) < EDGE)
+        hits = max(int(hit.sum()), 1)
         print(
             f"| {label} | {1e3 * t_inc:.1f} | {1e3 * t_coh:.1f} | {t_inc / t_coh:.2f} "
-            f"| {bool(np.array_equal(p0, p1))} | {edge.sum() / hits:.3%} of {hits:,} |"
+            f"| {bool(np.array_equal(incoherent[2], prim))} | {edge.sum() / hits:.3%} of {hits:,} |"
         )
 
 

@@ -641,36 +641,19 @@ def test_cached_kernel_in_fresh_processes(tmp_path):
 # --------------------------------------------------------------------------- packets of 8, coherent
 
 
-@ec.jit
-def _packets(scene, origins, directions, geom, inst, prim, tfar):
-    """Rays in packets of 8 consecutive ones, ``rtcIntersect8`` with the coherent flag, as the direct loop calls it."""
-    buf, valid = ec.aligned_packet8()
-    args = ec.coherent_arguments()
-    words = buf.view(np.int32)
-    n = origins.shape[0]
-    for base in range(0, n, 8):
-        lanes = min(8, n - base)
-        for j in range(8):
-            valid[j] = -1 if j < lanes else 0
-            if j < lanes:
-                i = base + j
-                ec.packet8_ray(
-                    buf, j, origins[i, 0], origins[i, 1], origins[i, 2],
-                    directions[i, 0], directions[i, 1], directions[i, 2], np.float32(0.0), np.float32(np.inf),
-                )  # fmt: skip
-        ec.intersect8(scene, buf, valid, args)
-        for j in range(lanes):
-            geom[base + j] = words[8 * ec.GEOM_ID + j]
-            inst[base + j] = words[8 * ec.INST_ID + j]
-            prim[base + j] = words[8 * ec.PRIM_ID + j]
-            tfar[base + j] = buf[8 * ec.TFAR + j]
-
-
 def packets_run(handle, origins, directions) -> dict:
+    """``ec.intersect_packets`` with the coherent flag, as the direct loop traces, under :func:`capi_run`'s keys."""
     n = len(origins)
-    out = {k: np.empty(n, np.int32) for k in ("geomID", "instID", "primID")}
-    out["tfar"] = np.empty(n, np.float32)
-    _packets(handle, origins, directions, out["geomID"], out["instID"], out["primID"], out["tfar"])
+    out = {
+        "geomID": np.empty(n, np.int32),
+        "instID": np.empty(n, np.int32),
+        "primID": np.empty(n, np.int32),
+        "u": np.empty(n, np.float32),
+        "v": np.empty(n, np.float32),
+        "Ng": np.empty((n, 3), np.float32),
+        "tfar": np.empty(n, np.float32),
+    }
+    ec.intersect_packets(handle, origins, directions, True, *out.values())  # in intersect_batch's order
     return out
 
 

@@ -869,6 +869,58 @@ def intersect_batch(scene, origins, directions, geom, inst, prim, u, v, ng, tfar
         tfar[i] = buf[TFAR]
 
 
+@jit
+def intersect_packets(scene, origins, directions, coherent, geom, inst, prim, u, v, ng, tfar):
+    """:func:`intersect_batch`'s answers, traced in packets of 8 consecutive rays (:func:`intersect8`).
+
+    As the direct loop calls Embree (``raycaster.kernels_numba.render_band_direct``),
+    but for its tracing again of hits at an edge: so rays ``8 k .. 8 k + 7``
+    go together, which for a camera's row-major rays are neighbours in a row.
+    ``coherent`` passes :func:`coherent_arguments`; False passes none, Embree's
+    incoherent default. The outputs are :func:`intersect_batch`'s.
+    """
+    n = origins.shape[0]
+    if (
+        directions.shape[0] != n
+        or geom.shape[0] != n
+        or inst.shape[0] != n
+        or prim.shape[0] != n
+        or u.shape[0] != n
+        or v.shape[0] != n
+        or ng.shape[0] != n
+        or tfar.shape[0] != n
+    ):
+        raise ValueError("intersect_packets: every array must have the same length n as origins")
+    buf, valid = aligned_packet8()
+    args = coherent_arguments()
+    args_ptr = args.ctypes.data if coherent else 0
+    words = buf.view(np.int32)
+    for base in range(0, n, 8):
+        lanes = min(8, n - base)
+        for j in range(8):
+            valid[j] = -1 if j < lanes else 0
+            if j < lanes:
+                i = base + j
+                packet8_ray(
+                    buf, j, origins[i, 0], origins[i, 1], origins[i, 2],
+                    directions[i, 0], directions[i, 1], directions[i, 2], np.float32(0.0), np.float32(np.inf),
+                )  # fmt: skip
+        _rtc_intersect8(valid.ctypes.data, scene, buf.ctypes.data, args_ptr)
+        for j in range(lanes):
+            i = base + j
+            hit = words[8 * GEOM_ID + j] >= 0
+            geom[i] = words[8 * GEOM_ID + j]
+            inst[i] = words[8 * INST_ID + j]
+            prim[i] = words[8 * PRIM_ID + j]
+            # A miss leaves a lane's u, v and Ng as they were: zeros, as intersect_batch gives.
+            u[i] = buf[8 * U + j] if hit else 0.0
+            v[i] = buf[8 * V + j] if hit else 0.0
+            ng[i, 0] = buf[8 * NG_X + j] if hit else 0.0
+            ng[i, 1] = buf[8 * NG_Y + j] if hit else 0.0
+            ng[i, 2] = buf[8 * NG_Z + j] if hit else 0.0
+            tfar[i] = buf[8 * TFAR + j]
+
+
 def intersect(scene: int, origins, directions) -> dict:
     """:func:`intersect_batch` with its outputs allocated: embreex's ``run(o, d, output=1)`` keys, plus ``instID``.
 
