@@ -1359,15 +1359,18 @@ def _root(parent, i):
 
 @jit
 def crease_fans(vertices, faces, ids, order, cos_crease):
-    """:func:`raycaster.triangles._smooth_normals` after its sort, in one pass per step.
+    """:func:`raycaster.triangles._smooth_normals` after its sort, on one thread.
 
-    Transcribes the numpy code line for line, without its temporaries (each a
-    full pass over 3 F corners through new memory): face normals and corner
-    angles; the sorted half-edges, of which neighbours with the same two
-    positions share an edge, joined where the edge is soft; the connected
-    fans, labelled by their lowest corner as scipy's ``connected_components``
-    labels them; and the corner-angle weighted normals, summed in corner order
-    as ``np.bincount`` sums them.
+    Transcribes the numpy code step for step, without its temporaries (each a
+    full pass over 3 F corners through new memory): face normals
+    (:func:`face_normals`); the sorted half-edges, of which neighbours with the
+    same two positions share an edge, marked where the edge is soft
+    (:func:`soft_edges`); the connected fans, labelled by their lowest corner as
+    scipy's ``connected_components`` labels them (:func:`join_fans`); the corner
+    angles (:func:`corner_angles`); and the corner-angle weighted normals, summed
+    in corner order as ``np.bincount`` sums them (:func:`fan_normals`).
+    ``triangles._crease_fans`` runs the same stages with the independent ones
+    split between two threads, which gives the same bits.
 
     Parameters
     ----------
@@ -1391,8 +1394,29 @@ def crease_fans(vertices, faces, ids, order, cos_crease):
     normals : (fans, 3) float64
     """
     count = faces.shape[0]
-    face_n = np.zeros((count, 3))
-    for f in range(count):
+    face_n = np.empty((count, 3))
+    face_normals(vertices, faces, face_n, 0, count)
+    soft = np.empty(3 * count, np.uint8)
+    soft_edges(faces, ids, order, face_n, cos_crease, soft, 0, 3 * count)
+    fan, fans = join_fans(order, soft)
+    angle = np.empty(3 * count)
+    corner_angles(vertices, faces, angle, 0, 3 * count)
+    return fan_normals(vertices, faces, face_n, fan, fans, angle)
+
+
+@jit
+def face_normals(vertices, faces, face_n, start, stop):
+    """``face_n[f]`` = the unit normal of face f, zero where its area is, for f in ``[start, stop)``.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float64
+    faces : (F, 3) int64
+    face_n : (F, 3) float64
+        Written in rows ``start .. stop``.
+    start, stop : int
+    """
+    for f in range(start, stop):
         va, vb, vc = vertices[faces[f, 0]], vertices[faces[f, 1]], vertices[faces[f, 2]]
         e1x, e1y, e1z = vb[0] - va[0], vb[1] - va[1], vb[2] - va[2]
         e2x, e2y, e2z = vc[0] - va[0], vc[1] - va[1], vc[2] - va[2]
@@ -1400,9 +1424,42 @@ def crease_fans(vertices, faces, ids, order, cos_crease):
         length = math.sqrt(nx * nx + ny * ny + nz * nz)
         if length > 0:
             face_n[f, 0], face_n[f, 1], face_n[f, 2] = nx / length, ny / length, nz / length
-    corners = 3 * count
-    parent = np.arange(corners)
-    for i in range(corners - 1):
+        else:
+            face_n[f, 0], face_n[f, 1], face_n[f, 2] = 0.0, 0.0, 0.0
+
+
+#: :func:`soft_edges`' marks: the two half-edges share a soft edge; the first,
+#: the second, runs from its lower position to its higher.
+_SOFT, _H_UP, _G_UP = 1, 2, 4
+
+
+@jit
+def soft_edges(faces, ids, order, face_n, cos_crease, soft, start, stop):
+    """``soft[i]``, i in ``[start, stop)``: whether sorted half-edges i and i + 1 share a soft edge, and how they run.
+
+    Neighbours in ``order`` with the same two positions lie on one edge; it is
+    soft where their faces' normals are closer than ``cos_crease``. The mark
+    also records which way each runs (``_H_UP``, ``_G_UP``: from its lower
+    position id to its higher), so that :func:`join_fans` can join their
+    corners without reading the faces again.
+
+    Parameters
+    ----------
+    faces : (F, 3) int64
+    ids : (V,) int64
+    order : (3 F,) int64
+    face_n : (F, 3) float64
+        :func:`face_normals`.
+    cos_crease : float
+    soft : (3 F,) uint8
+        Written at ``start .. stop``; the last half-edge has no neighbour and is 0.
+    start, stop : int
+    """
+    last = order.shape[0] - 1
+    for i in range(start, stop):
+        soft[i] = 0
+        if i >= last:
+            continue
         h, g = order[i], order[i + 1]
         fh, kh, fg, kg = h // 3, h % 3, g // 3, g % 3
         ah, bh = ids[faces[fh, kh]], ids[faces[fh, (kh + 1) % 3]]
@@ -1410,37 +1467,114 @@ def crease_fans(vertices, faces, ids, order, cos_crease):
         if min(ah, bh) != min(ag, bg) or max(ah, bh) != max(ag, bg):
             continue
         dot = face_n[fh, 0] * face_n[fg, 0] + face_n[fh, 1] * face_n[fg, 1] + face_n[fh, 2] * face_n[fg, 2]
-        if not dot > cos_crease:
+        if dot > cos_crease:
+            soft[i] = _SOFT | (_H_UP if ah <= bh else 0) | (_G_UP if ag <= bg else 0)
+
+
+@jit
+def join_fans(order, soft):
+    """The fans: corners joined through soft edges (:func:`soft_edges`), labelled as scipy labels components.
+
+    At a soft edge the two faces' corners at its lower position's end join, and
+    those at its higher's. Each fan is numbered by its lowest corner, in corner
+    order, as ``connected_components`` numbers them.
+
+    Parameters
+    ----------
+    order : (3 F,) int64
+    soft : (3 F,) uint8
+
+    Returns
+    -------
+    fan : (3 F,) int64
+    fans : int
+    """
+    corners = order.shape[0]
+    parent = np.arange(corners)
+    for i in range(corners - 1):
+        mark = soft[i]
+        if mark == 0:
             continue
-        # The corners at the lower position's end join, and those at the higher's.
-        h_lo, h_hi = (3 * fh + kh, 3 * fh + (kh + 1) % 3) if ah <= bh else (3 * fh + (kh + 1) % 3, 3 * fh + kh)
-        g_lo, g_hi = (3 * fg + kg, 3 * fg + (kg + 1) % 3) if ag <= bg else (3 * fg + (kg + 1) % 3, 3 * fg + kg)
+        h, g = order[i], order[i + 1]
+        fh, kh, fg, kg = h // 3, h % 3, g // 3, g % 3
+        h_lo, h_hi = (3 * fh + kh, 3 * fh + (kh + 1) % 3) if mark & _H_UP else (3 * fh + (kh + 1) % 3, 3 * fh + kh)
+        g_lo, g_hi = (3 * fg + kg, 3 * fg + (kg + 1) % 3) if mark & _G_UP else (3 * fg + (kg + 1) % 3, 3 * fg + kg)
         for x, y in ((h_lo, g_lo), (h_hi, g_hi)):
             rx, ry = _root(parent, x), _root(parent, y)
             if rx != ry:
                 parent[max(rx, ry)] = min(rx, ry)
     # Each root is its fan's lowest corner (a union points the higher root at the
-    # lower), so corners in order meet a fan's root first, and it numbers the fans.
-    fan = np.empty(corners, np.int64)
+    # lower, and path halving keeps every pointer pointing lower), so corners in
+    # order meet a fan's root first, which numbers the fans; any other corner's
+    # parent is a lower corner of its fan, labelled already. The labels overwrite
+    # the parents in place: only lower corners are overwritten when a corner is read.
     fans = 0
     for i in range(corners):
-        r = _root(parent, i)
-        if r == i:
-            fan[i] = fans
+        p = parent[i]
+        if p == i:
+            parent[i] = fans
             fans += 1
         else:
-            fan[i] = fan[r]
-    normals = np.zeros((fans, 3))
-    out_vertices = np.empty((fans, 3))
-    for i in range(corners):
+            parent[i] = parent[p]
+    return parent, fans
+
+
+@jit
+def corner_angles(vertices, faces, angle, start, stop):
+    """``angle[i]``, for corners i in ``[start, stop)``: the angle of face ``i // 3`` at its corner ``i % 3``.
+
+    ``atan2(|a x b|, a . b)`` of the two edges leaving the corner, as the numpy
+    code computes it (accurate for any angle, where ``acos`` of the dot is not
+    near 0 and pi).
+
+    Parameters
+    ----------
+    vertices : (V, 3) float64
+    faces : (F, 3) int64
+    angle : (3 F,) float64
+        Written at ``start .. stop``.
+    start, stop : int
+    """
+    for i in range(start, stop):
         f, k = i // 3, i % 3
-        # The corner's angle here rather than in an (F, 3) array: 126 MB less
-        # fresh memory at 5 M triangles, and the same arithmetic, so the same bits.
         p, q, r = vertices[faces[f, k]], vertices[faces[f, (k + 1) % 3]], vertices[faces[f, (k + 2) % 3]]
         ax, ay, az = q[0] - p[0], q[1] - p[1], q[2] - p[2]
         bx, by, bz = r[0] - p[0], r[1] - p[1], r[2] - p[2]
         cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
-        j, w = fan[i], math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), ax * bx + ay * by + az * bz)
+        angle[i] = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), ax * bx + ay * by + az * bz)
+
+
+@jit
+def fan_normals(vertices, faces, face_n, fan, fans, angle):
+    """Each fan's vertex and unit normal: its faces' normals weighted by their corner angles, summed in corner order.
+
+    In corner order, as ``np.bincount`` sums, so that the bits are the numpy
+    code's; this is why the sum is not split between threads.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float64
+    faces : (F, 3) int64
+    face_n : (F, 3) float64
+        :func:`face_normals`.
+    fan : (3 F,) int64
+        :func:`join_fans`.
+    fans : int
+    angle : (3 F,) float64
+        :func:`corner_angles`.
+
+    Returns
+    -------
+    out_vertices : (fans, 3) float64
+    fan : (3 F,) int64
+        ``fan`` itself.
+    normals : (fans, 3) float64
+    """
+    normals = np.zeros((fans, 3))
+    out_vertices = np.empty((fans, 3))
+    for i in range(fan.shape[0]):
+        f, k = i // 3, i % 3
+        j, w = fan[i], angle[i]
         for d in range(3):
             normals[j, d] += face_n[f, d] * w
             out_vertices[j, d] = vertices[faces[f, k], d]

@@ -423,7 +423,7 @@ def _document(payload: ScenePayload) -> tuple[SceneDocument, Path]:
 
 
 def configure_threads(threads: int) -> None:
-    """Hold this process's libraries to ``threads``: OpenImageIO's pool and Embree's builds.
+    """Hold this process's libraries to ``threads``: OpenImageIO's pool, Embree's builds, the smooth normals' stages.
 
     numba's own pool is not used by the renderer (its loops run on raycaster's
     threads), and its size is fixed when numba is imported; a Dask worker started
@@ -434,10 +434,12 @@ def configure_threads(threads: int) -> None:
         return
     import OpenImageIO as oiio
 
+    from . import triangles
     from .accel import embree
 
     oiio.attribute("threads", int(threads))
     embree.set_build_threads(int(threads))
+    triangles.set_threads(int(threads))
     _CONFIGURED["threads"] = threads
 
 

@@ -134,7 +134,7 @@ def _smooth_normals(
         # most of a large load.
         faces, ids = np.ascontiguousarray(faces), np.ascontiguousarray(ids)
         order = kern.edge_order(faces, ids, int(ids.max()) + 1) if order is None else order()
-        out_vertices, fan, normals = kern.crease_fans(np.ascontiguousarray(vertices), faces, ids, order, cos_crease)
+        out_vertices, fan, normals = _crease_fans(kern, np.ascontiguousarray(vertices), faces, ids, order, cos_crease)
         return out_vertices, fan.reshape(count, 3), normals
     pos = ids[faces]
     a, b = pos, np.roll(pos, -1, axis=1)
@@ -170,6 +170,101 @@ def _smooth_normals(
     out_vertices = np.empty((fans, 3))
     out_vertices[fan] = tri.reshape(-1, 3)
     return out_vertices, fan.astype(np.int64).reshape(count, 3), normals
+
+
+#: From this many faces up, :func:`_crease_fans` splits its independent stages
+#: between two threads (below, a thread's start is not worth it).
+SPLIT_FROM = 100_000
+#: Faces or corners per chunk of work shared between threads (:func:`_chunked`): a few milliseconds each.
+_CHUNK = 1 << 18
+#: Threads :func:`_crease_fans` may use: the cores this process may run on, at
+#: most 2 (:func:`set_threads` holds a sequence's worker to what it is given).
+_threads = None
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def set_threads(threads: int | None) -> None:
+    """Hold the smooth normals' compiled stages to ``threads`` (None: the cores this process may run on)."""
+    global _threads
+    _threads = threads
+
+
+def _both(first, second) -> None:
+    """``first()`` on this thread and ``second()`` on another, at once; raises what either raised."""
+    failure: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            second()
+        except BaseException as exc:  # handed to the caller
+            failure.append(exc)
+
+    helper = threading.Thread(target=run, name="raycaster-normals-helper", daemon=True)
+    helper.start()
+    try:
+        first()
+    finally:
+        helper.join()
+    if failure:
+        raise failure[0]
+
+
+def _chunked(total: int, work):
+    """A function that calls ``work(start, stop)`` on chunks of ``range(total)`` until none are left.
+
+    Called on several threads at once, they share the chunks, each taken once:
+    the threads finish together however unevenly the work is spread (the sorted
+    half-edges of an icosphere's first subdivision levels took 0.48 s for the
+    first half, 0.29 s for the second).
+    """
+    chunks = iter(range(0, total, _CHUNK))
+    taking = threading.Lock()
+
+    def run() -> None:
+        while True:
+            with taking:
+                start = next(chunks, None)
+            if start is None:
+                return
+            work(start, min(start + _CHUNK, total))
+
+    return run
+
+
+def _crease_fans(kern, vertices, faces, ids, order, cos_crease):
+    """``kern.crease_fans(vertices, faces, ids, order, cos_crease)``, its independent stages on two threads.
+
+    The same bits as the one-thread kernel, whose stages these are: the face
+    normals and the soft-edge marks are each shared out in chunks between two
+    threads (:func:`_chunked`); the corner angles too, the helper starting on
+    them while this thread joins the fans (a sequential union-find); the
+    weighted sums stay on one thread, in corner order. After the BVH is built,
+    the normals were the one thread left running (``docs/performance.md``,
+    "Big meshes").
+    """
+    count = faces.shape[0]
+    threads = _cores() if _threads is None else _threads
+    if threads < 2 or count < SPLIT_FROM:
+        return kern.crease_fans(vertices, faces, ids, order, cos_crease)
+    corners = 3 * count
+    face_n = np.empty((count, 3))
+    work = _chunked(count, lambda a, b: kern.face_normals(vertices, faces, face_n, a, b))
+    _both(work, work)
+    soft = np.empty(corners, np.uint8)
+    work = _chunked(corners, lambda a, b: kern.soft_edges(faces, ids, order, face_n, cos_crease, soft, a, b))
+    _both(work, work)
+    angle = np.empty(corners)
+    angles = _chunked(corners, lambda a, b: kern.corner_angles(vertices, faces, angle, a, b))
+    joined: list = []
+    _both(lambda: (joined.extend(kern.join_fans(order, soft)), angles()), angles)
+    fan, fans = joined
+    return kern.fan_normals(vertices, faces, face_n, fan, fans, angle)
 
 
 def smooth_normals_of_parts(

@@ -511,6 +511,43 @@ def test_compiled_crease_fans_match_numpy(monkeypatch):
         np.testing.assert_allclose(nc, np_, rtol=0, atol=1e-15)
 
 
+@needs_numba
+def test_crease_fans_split_between_threads_give_the_one_thread_bits(monkeypatch):
+    """triangles._crease_fans (the stages shared out in chunks between two threads)
+    against kernels_numba.crease_fans (the same stages on one thread, which the test
+    above holds to the numpy code): the same fans, vertices and normals, to the bit.
+    Chunks of 7 faces or corners make both threads take many, interleaved; the
+    split is forced below its size threshold."""
+    import math
+
+    import trimesh
+
+    from raycaster import triangles
+
+    kern = kernels.get()
+    monkeypatch.setattr(triangles, "SPLIT_FROM", 0)
+    monkeypatch.setattr(triangles, "_CHUNK", 7)
+    monkeypatch.setattr(triangles, "_threads", 2)
+    ico = trimesh.creation.icosphere(subdivisions=4)
+    box = trimesh.creation.box()
+    rng = np.random.default_rng(5)
+    cases = [(ico.vertices, ico.faces), (box.vertices, box.faces)]
+    for _ in range(30):
+        n = int(rng.integers(3, 30))
+        faces = rng.integers(0, n, size=(int(rng.integers(1, 60)), 3))
+        cases.append((rng.integers(0, 4, size=(n, 3)).astype(float), faces))
+    cos = math.cos(math.radians(triangles.CREASE_ANGLE_DEG))
+    for v, f in cases:
+        v, f = np.ascontiguousarray(v, np.float64), np.ascontiguousarray(f, np.int64)
+        ids = triangles._positions(v)
+        order = kern.edge_order(f, ids, int(ids.max()) + 1)
+        one = kern.crease_fans(v, f, ids, order, cos)
+        split = triangles._crease_fans(kern, v, f, ids, order, cos)
+        assert_finite(one[2], split[2])
+        for a, b in zip(one, split, strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
 def _numpy_and_compiled(monkeypatch, fn, *args, **kwargs):
     """``fn`` run on the compiled path, then with ``RAYCASTER_NUMBA=0`` (numpy's)."""
     monkeypatch.setenv("RAYCASTER_NUMBA", "1")
