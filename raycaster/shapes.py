@@ -566,8 +566,10 @@ class Mesh(Shape):
     kind = "mesh"
 
     def bounding_sphere(self) -> tuple[np.ndarray, float]:
+        from .accel.embreex import box_bounds  # (accel imports this module)
+
         v = self.triangles.positions().vertices  # the same box, without waiting for a mesh's normals
-        lo, hi = v.min(axis=0), v.max(axis=0)
+        lo, hi = box_bounds(v)  # column by column: v.min(axis=0) took 0.1 s of a 2.6 M-vertex load
         return (lo + hi) / 2, float(np.linalg.norm(hi - lo) / 2)
 
     def tessellate(self, tolerance: float) -> TriangleSet:
