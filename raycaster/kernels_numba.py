@@ -1456,19 +1456,24 @@ def soft_edges(faces, ids, order, face_n, cos_crease, soft, start, stop):
     start, stop : int
     """
     last = order.shape[0] - 1
+    if start >= stop:
+        return
+    h = order[start]
+    fh, kh = h // 3, h % 3
+    ah, bh = ids[faces[fh, kh]], ids[faces[fh, (kh + 1) % 3]]
     for i in range(start, stop):
         soft[i] = 0
         if i >= last:
             continue
-        h, g = order[i], order[i + 1]
-        fh, kh, fg, kg = h // 3, h % 3, g // 3, g % 3
-        ah, bh = ids[faces[fh, kh]], ids[faces[fh, (kh + 1) % 3]]
+        # Half-edge i + 1 is read once: as g here, as h (carried over) at i + 1.
+        g = order[i + 1]
+        fg, kg = g // 3, g % 3
         ag, bg = ids[faces[fg, kg]], ids[faces[fg, (kg + 1) % 3]]
-        if min(ah, bh) != min(ag, bg) or max(ah, bh) != max(ag, bg):
-            continue
-        dot = face_n[fh, 0] * face_n[fg, 0] + face_n[fh, 1] * face_n[fg, 1] + face_n[fh, 2] * face_n[fg, 2]
-        if dot > cos_crease:
-            soft[i] = _SOFT | (_H_UP if ah <= bh else 0) | (_G_UP if ag <= bg else 0)
+        if min(ah, bh) == min(ag, bg) and max(ah, bh) == max(ag, bg):
+            dot = face_n[fh, 0] * face_n[fg, 0] + face_n[fh, 1] * face_n[fg, 1] + face_n[fh, 2] * face_n[fg, 2]
+            if dot > cos_crease:
+                soft[i] = _SOFT | (_H_UP if ah <= bh else 0) | (_G_UP if ag <= bg else 0)
+        fh, kh, ah, bh = fg, kg, ag, bg
 
 
 @jit
