@@ -482,6 +482,9 @@ def _render(args: argparse.Namespace) -> int:
     progress = None
     with _signals_cancel() as stops:
         try:
+            from .kernels import warm_up
+
+            warm_up()
             with _status(f"loading {scene_path.name}", args.quiet):
                 scene = _stoppable(stops, _load, args)
             refuse_inputs(out, _scene_inputs(scene), "an input of this render")

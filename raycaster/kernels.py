@@ -78,6 +78,29 @@ def get(options: RenderOptions | None = None):
     return _kernels
 
 
+def warm_up() -> threading.Thread | None:
+    """numba's once-a-process set-up, started on a thread of its own; None when the compiled path is off.
+
+    The first call of any compiled kernel in a process, cached or not, spends
+    0.25-0.45 s (on a 2-core machine of this project's kind) filling numba's
+    typing and lowering registries, which import ``scipy.linalg``. The command
+    line starts this before it reads the scene and its mesh files, so that the
+    set-up overlaps the reading (file reads and numpy's casts release the GIL)
+    instead of delaying the first check of a large mesh.
+    """
+    kern = get()
+    if kern is None:
+        return None
+
+    def first_call() -> None:
+        rows = np.zeros((1, 3))
+        kern.unit_rows(rows, rows)
+
+    thread = threading.Thread(target=first_call, name="raycaster-numba-warm-up", daemon=True)
+    thread.start()
+    return thread
+
+
 def pack_lights(lights) -> tuple[np.ndarray, np.ndarray]:
     """The lights as two tables the shading kernel can read.
 
