@@ -1553,9 +1553,6 @@ def corner_angles(vertices, faces, angle, start, stop):
 def fan_normals(vertices, faces, face_n, fan, fans, angle):
     """Each fan's vertex and unit normal: its faces' normals weighted by their corner angles, summed in corner order.
 
-    In corner order, as ``np.bincount`` sums, so that the bits are the numpy
-    code's; this is why the sum is not split between threads.
-
     Parameters
     ----------
     vertices : (V, 3) float64
@@ -1577,18 +1574,40 @@ def fan_normals(vertices, faces, face_n, fan, fans, angle):
     """
     normals = np.zeros((fans, 3))
     out_vertices = np.empty((fans, 3))
+    fan_normals_of(vertices, faces, face_n, fan, angle, normals, out_vertices, 0, fans)
+    return out_vertices, fan, normals
+
+
+@jit
+def fan_normals_of(vertices, faces, face_n, fan, angle, normals, out_vertices, first, end):
+    """:func:`fan_normals` of the fans numbered ``first .. end`` only, into ``normals`` and ``out_vertices``.
+
+    Every corner is visited in order and those of other fans skipped, so each
+    fan's sum runs in corner order, as ``np.bincount`` sums: the bits of the
+    numpy code, however the fans are shared out between threads.
+
+    Parameters
+    ----------
+    normals : (fans, 3) float64
+        Zero in rows ``first .. end``, where the unit normals are written.
+    out_vertices : (fans, 3) float64
+        Rows ``first .. end`` written.
+    first, end : int
+    """
     for i in range(fan.shape[0]):
+        j = fan[i]
+        if j < first or j >= end:
+            continue
         f, k = i // 3, i % 3
-        j, w = fan[i], angle[i]
+        w = angle[i]
         for d in range(3):
             normals[j, d] += face_n[f, d] * w
             out_vertices[j, d] = vertices[faces[f, k], d]
-    for j in range(fans):
+    for j in range(first, end):
         n = normals[j]
         length = math.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
         for d in range(3):
             n[d] = n[d] / length if length > 0 else 0.0
-    return out_vertices, fan, normals
 
 
 _MIX_1 = np.uint64(0xBF58476D1CE4E5B9)

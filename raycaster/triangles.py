@@ -244,9 +244,9 @@ def _crease_fans(kern, vertices, faces, ids, order, cos_crease):
     normals and the soft-edge marks are each shared out in chunks between two
     threads (:func:`_chunked`); the corner angles too, the helper starting on
     them while this thread joins the fans (a sequential union-find); the
-    weighted sums stay on one thread, in corner order. After the BVH is built,
-    the normals were the one thread left running (``docs/performance.md``,
-    "Big meshes").
+    weighted sums are split by fan, each still summed in corner order. After
+    the BVH is built, the normals were the one thread left running
+    (``docs/performance.md``, "Big meshes").
     """
     count = faces.shape[0]
     threads = _cores() if _threads is None else _threads
@@ -264,7 +264,15 @@ def _crease_fans(kern, vertices, faces, ids, order, cos_crease):
     joined: list = []
     _both(lambda: (joined.extend(kern.join_fans(order, soft)), angles()), angles)
     fan, fans = joined
-    return kern.fan_normals(vertices, faces, face_n, fan, fans, angle)
+    # The sums, fans split in halves by number: each thread visits every corner, in order, summing its own.
+    normals, out_vertices = np.zeros((fans, 3)), np.empty((fans, 3))
+    half = fans // 2
+
+    def sums(first: int, end: int) -> None:
+        kern.fan_normals_of(vertices, faces, face_n, fan, angle, normals, out_vertices, first, end)
+
+    _both(lambda: sums(0, half), lambda: sums(half, fans))
+    return out_vertices, fan, normals
 
 
 def smooth_normals_of_parts(
