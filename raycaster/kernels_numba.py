@@ -1631,12 +1631,9 @@ def position_ids(vertices):
     numbers share an id, and only they), numbered by first appearance instead
     of in sorted order, which no caller depends on: a lexsort of 2.6 M rows
     took about a second, one pass through an open-addressed table a tenth of it.
-
-    Rows are hashed by the bits of their coordinates plus 0.0 (which turns
-    -0.0 into 0.0, so that equal numbers have equal bits) and compared as
-    numbers, so 0.0 and -0.0 are one position; a row with a NaN equals
-    nothing. (An earlier version took the rows plus 0.0 as an array: 0.15 s
-    of fresh memory at 2.6 M vertices.)
+    In two steps, which ``triangles._positions`` runs on two threads for a
+    large mesh: each row's first equal row (:func:`first_equal_rows`), then the
+    numbering (:func:`number_positions`).
 
     Parameters
     ----------
@@ -1649,39 +1646,101 @@ def position_ids(vertices):
         How many distinct positions (ids run from 0 to ``groups - 1``).
     """
     n = vertices.shape[0]
-    size = 16
-    while size < 2 * n:  # at most half full, so probes stay short
-        size *= 2
-    mask = np.uint64(size - 1)
-    table = np.full(size, -1, np.int64)
     ids = np.empty(n, np.int64)
+    first_equal_rows(vertices, np.full(position_table_size(n), -1, np.int64), 0, 1, ids)
+    return ids, number_positions(ids)
+
+
+@jit
+def position_table_size(n):
+    """Slots of :func:`first_equal_rows`' table for ``n`` rows: at least half empty, so probes stay short."""
+    size = 16
+    while size < 2 * n:
+        size *= 2
+    return size
+
+
+@jit
+def first_equal_rows(vertices, table, part, parts, first):
+    """``first[i]`` = the lowest index of a row equal to row i, for the rows of hash part ``part`` of ``parts``.
+
+    Rows are hashed by the bits of their coordinates plus 0.0 (which turns
+    -0.0 into 0.0, so that equal numbers have equal bits) and compared as
+    numbers, so 0.0 and -0.0 are one position; a row with a NaN equals
+    nothing, itself included, and is its own first (part 0 takes those).
+    A row belongs to the part its hash's top bits name, and each part probes
+    its own slice of ``table``, so parts run on threads at once without
+    touching the same slot; rows are visited in order, so the first row stored
+    in a slot is the lowest of its position. (An earlier version took the rows
+    plus 0.0 as an array: 0.15 s of fresh memory at 2.6 M vertices.)
+
+    Parameters
+    ----------
+    vertices : (V, 3) float64
+    table : (S,) int64
+        -1 everywhere, S a power of two at least ``2 V`` (:func:`position_table_size`);
+        part ``part`` uses slots ``part * S / parts ..`` of it.
+    part, parts : int
+        ``parts`` a power of two.
+    first : (V,) int64
+        Written for this part's rows.
+    """
+    n = vertices.shape[0]
+    size = table.shape[0] // parts
+    base = part * size
+    mask = np.uint64(size - 1)
+    shift = np.uint64(0)
+    while (np.uint64(1) << shift) < np.uint64(parts):
+        shift += np.uint64(1)
     scratch = np.empty(3, np.float64)
     bits = scratch.view(np.int64)  # a row's coordinates' bits, through one small array
-    groups = 0
     for i in range(n):
         x, y, z = vertices[i, 0], vertices[i, 1], vertices[i, 2]
         if x != x or y != y or z != z:
-            ids[i] = groups  # NaN equals nothing, itself included, as in the sort
-            groups += 1
+            if part == 0:
+                first[i] = i  # NaN equals nothing, itself included, as in the sort
             continue
         scratch[0], scratch[1], scratch[2] = x + 0.0, y + 0.0, z + 0.0
         b0, b1, b2 = bits[0], bits[1], bits[2]
         h = _mix(np.uint64(b0) + _GOLDEN)
         h = _mix(h ^ np.uint64(b1))
         h = _mix(h ^ np.uint64(b2))
+        if shift > 0 and np.int64(h >> (np.uint64(64) - shift)) != part:
+            continue
         slot = np.int64(h & mask)
         while True:
-            j = table[slot]
+            j = table[base + slot]
             if j < 0:
-                table[slot] = i
-                ids[i] = groups
-                groups += 1
+                table[base + slot] = i
+                first[i] = i
                 break
             if vertices[j, 0] == x and vertices[j, 1] == y and vertices[j, 2] == z:
-                ids[i] = ids[j]
+                first[i] = j
                 break
             slot = (slot + 1) & (size - 1)
-    return ids, groups
+
+
+@jit
+def number_positions(ids):
+    """:func:`first_equal_rows`' ``first`` turned in place into position ids, numbered by first appearance.
+
+    A row that is its own first takes the next number; any other takes its
+    first's, a lower row, numbered already (only rows below the one read have
+    been overwritten).
+
+    Returns
+    -------
+    groups : int
+    """
+    groups = 0
+    for i in range(ids.shape[0]):
+        r = ids[i]
+        if r == i:
+            ids[i] = groups
+            groups += 1
+        else:
+            ids[i] = ids[r]
+    return groups
 
 
 #: Buckets longer than this are sorted by merge sort, shorter ones by insertion.

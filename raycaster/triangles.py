@@ -71,7 +71,18 @@ def _positions(vertices: np.ndarray) -> np.ndarray:
     kern = kernels.get()
     if kern is not None:
         # float64 holds float32 and int32 coordinates exactly, so rows equal as numbers stay equal.
-        return kern.position_ids(np.ascontiguousarray(vertices, dtype=np.float64))[0]
+        vertices = np.ascontiguousarray(vertices, dtype=np.float64)
+        n = vertices.shape[0]
+        if n < SPLIT_FROM or (_cores() if _threads is None else _threads) < 2:
+            return kern.position_ids(vertices)[0]
+        # Each thread hashes every row and stores those of its half of the hash
+        # values in its half of the table: the ids position_ids gives, on two cores.
+        ids, table = np.empty(n, np.int64), np.full(kern.position_table_size(n), -1, np.int64)
+        _both(lambda: kern.first_equal_rows(vertices, table, 0, 2, ids),
+              lambda: kern.first_equal_rows(vertices, table, 1, 2, ids))  # fmt: skip
+        del table
+        kern.number_positions(ids)
+        return ids
     return _row_groups(vertices)[0]
 
 
@@ -172,8 +183,8 @@ def _smooth_normals(
     return out_vertices, fan.astype(np.int64).reshape(count, 3), normals
 
 
-#: From this many faces up, :func:`_crease_fans` splits its independent stages
-#: between two threads (below, a thread's start is not worth it).
+#: From this many faces (or vertices) up, :func:`_crease_fans` (or :func:`_positions`)
+#: splits its independent stages between two threads (below, a thread's start is not worth it).
 SPLIT_FROM = 100_000
 #: Faces or corners per chunk of work shared between threads (:func:`_chunked`): a few milliseconds each.
 _CHUNK = 1 << 18

@@ -559,12 +559,18 @@ def _numpy_and_compiled(monkeypatch, fn, *args, **kwargs):
 
 
 @needs_numba
-def test_compiled_position_ids_group_rows_as_numpy_unique_does():
+@pytest.mark.parametrize("split", [False, True], ids=["one thread", "two threads"])
+def test_compiled_position_ids_group_rows_as_numpy_unique_does(monkeypatch, split):
     """kernels_numba.position_ids (a hash table) against np.unique(axis=0): the
     same groups of rows, ids dense from 0, 0.0 and -0.0 one position, and every
-    NaN row a position of its own (NaN equals nothing), in float64, float32 and int input."""
+    NaN row a position of its own (NaN equals nothing), in float64, float32 and int input.
+    Split, the table's two halves filled by two threads (forced below the size
+    threshold), the ids must also be position_ids' own, number for number."""
     from raycaster import triangles
 
+    if split:
+        monkeypatch.setattr(triangles, "SPLIT_FROM", 0)
+        monkeypatch.setattr(triangles, "_threads", 2)
     rng = np.random.default_rng(11)
     for trial in range(300):
         n = int(rng.integers(1, 60))
@@ -575,6 +581,8 @@ def test_compiled_position_ids_group_rows_as_numpy_unique_does():
                 rows[rng.random(rows.shape) < 0.1] = np.nan
         ids = triangles._positions(rows)
         assert ids.dtype == np.int64 and ids.shape == (n,)
+        if split:
+            np.testing.assert_array_equal(ids, kernels.get().position_ids(rows.astype(np.float64))[0])
         assert sorted(set(ids.tolist())) == list(range(int(ids.max()) + 1))
         # Expected: rows without NaN grouped by np.unique (-0.0 made 0.0 first), each NaN row alone.
         nan = np.isnan(rows.astype(np.float64)).any(axis=1)
