@@ -19,7 +19,9 @@ kernels do each stage in one loop that keeps a lane's values in registers:
   object's bounds (the cull, ``RenderOptions.cull``);
 - ``crease_fans``: not a render stage but mesh loading's costliest step, the
   crease-preserving smooth normals of a mesh file without normals
-  (:func:`raycaster.triangles._smooth_normals`), with ``edge_order``, its sort;
+  (:func:`raycaster.triangles._smooth_normals`), and its stages (``face_normals``,
+  ``soft_edges``, ``join_fans``, ``corner_angles``, ``fan_normals_of``), which
+  ``triangles._crease_fans`` shares out between two threads; ``edge_order``, its sort;
   ``position_ids`` and ``keep_triangles``, the grouping of vertex positions and
   the degenerate and duplicate triangle checks (:func:`raycaster.triangles.validate_triangles`);
   ``kept_order``, the sort done ahead of the checks cut to the faces they keep;

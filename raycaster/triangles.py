@@ -653,9 +653,10 @@ def _waiting(name: str) -> property:
 class LoadingTriangleSet(TriangleSet):
     """A mesh's :class:`TriangleSet` whose smooth normals a worker thread is still computing.
 
-    A 5 M-triangle file without normals spends about 1.8 s on its
-    crease-preserving smooth normals (:func:`_smooth_normals`), which split the
-    vertices at creases; the BVH needs only where the triangles are. So
+    A 5 M-triangle file without normals spends 1.1-1.4 s on two cores (about
+    1.8 s on one) on its crease-preserving smooth normals
+    (:func:`_smooth_normals`), which split the vertices at creases; the BVH
+    needs only where the triangles are. So
     :func:`raycaster.meshes.load_mesh` hands the normals (and the split
     vertices and faces they come with) to a worker thread and returns this at
     once, and the renderer builds the BVH from :meth:`positions` meanwhile
