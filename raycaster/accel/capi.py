@@ -304,18 +304,26 @@ class Device:
         self.close()
 
 
-def padded_vertices(vertices: np.ndarray) -> np.ndarray:
-    """(V, 3) float32 C-contiguous copy of ``vertices``, viewing a (V + 1, 3) array.
+def padded_vertices(vertices: np.ndarray, offset: np.ndarray | None = None) -> np.ndarray:
+    """(V, 3) float32 C-contiguous copy of ``vertices`` (less ``offset``), viewing a (V + 1, 3) array.
 
     Embree reads each vertex with a 16-byte SSE load, so the buffer must be
     readable 4 bytes past the last vertex. :class:`TriangleBVH` shares an array
     made here with Embree as it is; pass it to avoid the copy in the constructor.
+
+    ``offset`` (3,) is subtracted in the inputs' precision (float64 for float64
+    vertices) and each difference rounded once to float32, as
+    ``(vertices - offset).astype(np.float32)`` rounds it, without that
+    expression's full-size temporary (63 MB at 2.6 M vertices).
     """
     vertices = np.asarray(vertices)
     if vertices.ndim != 2 or vertices.shape[1] != 3:
         raise ValueError(f"vertices: expected shape (V, 3), got {vertices.shape}")
     padded = np.zeros((vertices.shape[0] + 1, 3), np.float32)
-    padded[:-1] = vertices
+    if offset is None:
+        padded[:-1] = vertices
+    else:
+        np.subtract(vertices, offset, out=padded[:-1], casting="unsafe")
     return padded[:-1]
 
 

@@ -136,7 +136,7 @@ class ShapeBVH:
         else:
             self.centre = np.zeros(3)
         with np.errstate(over="ignore", invalid="ignore"):
-            local = capi.padded_vertices(v - self.centre)
+            local = capi.padded_vertices(v, self.centre)
         self.local_bounds = _box_and_sphere(local)
         self.triangles = int(tris.faces.shape[0])
         self.bvh = capi.TriangleBVH(device(), local, tris.faces, robust=robust, quality=quality)
