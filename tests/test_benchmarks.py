@@ -146,6 +146,23 @@ def test_direct_stages_quick_cuts_the_loop_after_every_stage(tmp_path):
     assert cumulative[-1] > cumulative[0]
 
 
+def test_mesh_stages_quick_times_both_ways_and_finds_the_same_bits(tmp_path):
+    from raycaster import kernels
+
+    if kernels.get() is None:
+        pytest.skip("mesh_stages.py times the compiled mesh stages: numba is needed")
+    out = run_script("mesh_stages.py", "--quick", cwd=tmp_path)
+    assert not NON_FINITE.search(out)
+    rows = {r[0]: r[1:] for r in table_rows(out)}
+    paired = [cells for cells in rows.values() if len(cells) == 4 and cells[0] != "one thread s"]
+    assert len(paired) == 2
+    for one, two, _, equal in paired:
+        assert value(one) >= 0 and value(two) >= 0  # a small mesh's stage can round to 0.0000 s
+        assert equal == "True"  # the two threads' answer is the one thread's, bit for bit
+    alone = [cells for cells in rows.values() if len(cells) == 1 and cells[0] != "s"]
+    assert len(alone) == 6 and all(value(c[0]) >= 0 for c in alone)
+
+
 def test_fresh_memory_quick_prints_both_tables(tmp_path):
     pytest.importorskip("numba")  # it writes memory from two threads at once
     out = run_script("fresh_memory.py", "--quick", cwd=tmp_path)
