@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import SceneError
+from .options import default_threads
 
 
 @dataclass(frozen=True)
@@ -618,18 +619,11 @@ def _ends_with_iend(path: Path) -> bool:
         return f.read() == b"\x00\x00\x00\x00IEND\xaeB`\x82"
 
 
-def _cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
-
-
 #: Scanlines handed to OpenEXR per write in :class:`StreamingEXR`: one 16-row zip
 #: block per core this process may use (2 to 8), which OpenEXR compresses on its
 #: own threads in parallel. One block per write (a 1024-wide band) wrote at half
 #: the speed on two cores; 32 rows there were as fast as 64 or 128.
-CHUNK_ROWS = 16 * max(2, min(_cores(), 8))
+CHUNK_ROWS = 16 * max(2, min(default_threads(), 8))
 #: A chunk is also kept under this many bytes (but at least 16 rows), so that
 #: very wide images do not hold a large chunk.
 MAX_CHUNK_BYTES = 32 * 2**20

@@ -31,6 +31,14 @@ Backend = Literal["auto", "embree", "embreex"]
 _OFF = ("0", "false", "no", "off")
 
 
+def default_threads() -> int:
+    """The cores this process may run on (its CPU affinity, where the system reports one)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
 def numba_wanted_by_environment() -> bool:
     """Whether ``RAYCASTER_NUMBA`` leaves the compiled path on (any spelling of off turns it off)."""
     return os.environ.get("RAYCASTER_NUMBA", "1").strip().lower() not in _OFF

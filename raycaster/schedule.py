@@ -13,7 +13,6 @@ raises :class:`KeyboardInterrupt`.
 from __future__ import annotations
 
 import numbers
-import os
 import threading
 import time
 from collections.abc import Callable
@@ -28,20 +27,12 @@ from .errors import SceneError
 from .film import PASS_CHANNELS, Frame
 from .geometry import PreparedScene, prepare, scene_cache
 from .integrator import _context, _render_band
-from .options import RenderOptions, resolve
+from .options import RenderOptions, default_threads, resolve
 from .resources import check_render_memory
 from .scene import Scene
 
 #: The passes a PNG shows with exposure, which can clip to white.
 _COLOUR_PASSES = ("beauty", "ambient", "diffuse", "specular")
-
-
-def default_threads() -> int:
-    """The cores this process may run on."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
 
 
 def frame_metadata(prep: PreparedScene, samples: int, threads: int, seconds: float) -> dict:

@@ -73,7 +73,7 @@ def _positions(vertices: np.ndarray) -> np.ndarray:
         # float64 holds float32 and int32 coordinates exactly, so rows equal as numbers stay equal.
         vertices = np.ascontiguousarray(vertices, dtype=np.float64)
         n = vertices.shape[0]
-        if n < SPLIT_FROM or (_cores() if _threads is None else _threads) < 2:
+        if n < SPLIT_FROM or _split_threads() < 2:
             return kern.position_ids(vertices)[0]
         # Each thread hashes every row and stores those of its half of the hash
         # values in its half of the table: the ids position_ids gives, on two cores.
@@ -193,11 +193,11 @@ _CHUNK = 1 << 18
 _threads = None
 
 
-def _cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
+def _split_threads() -> int:
+    """Threads the compiled stages may split across: :func:`set_threads`'s, else the cores this process may use."""
+    from .options import default_threads
+
+    return default_threads() if _threads is None else _threads
 
 
 def set_threads(threads: int | None) -> None:
@@ -260,8 +260,7 @@ def _crease_fans(kern, vertices, faces, ids, order, cos_crease):
     (``docs/performance.md``, "Big meshes").
     """
     count = faces.shape[0]
-    threads = _cores() if _threads is None else _threads
-    if threads < 2 or count < SPLIT_FROM:
+    if count < SPLIT_FROM or _split_threads() < 2:
         return kern.crease_fans(vertices, faces, ids, order, cos_crease)
     corners = 3 * count
     face_n = np.empty((count, 3))
