@@ -1509,19 +1509,9 @@ def join_fans(order, soft):
             if rx != ry:
                 parent[max(rx, ry)] = min(rx, ry)
     # Each root is its fan's lowest corner (a union points the higher root at the
-    # lower, and path halving keeps every pointer pointing lower), so corners in
-    # order meet a fan's root first, which numbers the fans; any other corner's
-    # parent is a lower corner of its fan, labelled already. The labels overwrite
-    # the parents in place: only lower corners are overwritten when a corner is read.
-    fans = 0
-    for i in range(corners):
-        p = parent[i]
-        if p == i:
-            parent[i] = fans
-            fans += 1
-        else:
-            parent[i] = parent[p]
-    return parent, fans
+    # lower, and path halving keeps every pointer pointing lower): what
+    # number_in_place takes.
+    return parent, number_in_place(parent)
 
 
 @jit
@@ -1633,7 +1623,7 @@ def position_ids(vertices):
     took about a second, one pass through an open-addressed table a tenth of it.
     In two steps, which ``triangles._positions`` runs on two threads for a
     large mesh: each row's first equal row (:func:`first_equal_rows`), then the
-    numbering (:func:`number_positions`).
+    numbering (:func:`number_in_place`).
 
     Parameters
     ----------
@@ -1648,7 +1638,7 @@ def position_ids(vertices):
     n = vertices.shape[0]
     ids = np.empty(n, np.int64)
     first_equal_rows(vertices, np.full(position_table_size(n), -1, np.int64), 0, 1, ids)
-    return ids, number_positions(ids)
+    return ids, number_in_place(ids)
 
 
 @jit
@@ -1721,25 +1711,32 @@ def first_equal_rows(vertices, table, part, parts, first):
 
 
 @jit
-def number_positions(ids):
-    """:func:`first_equal_rows`' ``first`` turned in place into position ids, numbered by first appearance.
+def number_in_place(links):
+    """Groups numbered in order of their lowest member, written over ``links``.
 
-    A row that is its own first takes the next number; any other takes its
-    first's, a lower row, numbered already (only rows below the one read have
-    been overwritten).
+    ``links[i]`` is ``i`` for the lowest member of its group and a lower member
+    of the same group otherwise (:func:`first_equal_rows`' ``first``,
+    :func:`join_fans`' union-find parents). A lowest member takes the next
+    number; any other takes that of the lower member it links to, numbered
+    already (only entries below the one read have been overwritten).
+
+    Parameters
+    ----------
+    links : (n,) int64
+        Overwritten with the group numbers, 0 .. groups - 1.
 
     Returns
     -------
     groups : int
     """
     groups = 0
-    for i in range(ids.shape[0]):
-        r = ids[i]
+    for i in range(links.shape[0]):
+        r = links[i]
         if r == i:
-            ids[i] = groups
+            links[i] = groups
             groups += 1
         else:
-            ids[i] = ids[r]
+            links[i] = links[r]
     return groups
 
 

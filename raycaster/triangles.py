@@ -81,7 +81,7 @@ def _positions(vertices: np.ndarray) -> np.ndarray:
         _both(lambda: kern.first_equal_rows(vertices, table, 0, 2, ids),
               lambda: kern.first_equal_rows(vertices, table, 1, 2, ids))  # fmt: skip
         del table
-        kern.number_positions(ids)
+        kern.number_in_place(ids)
         return ids
     return _row_groups(vertices)[0]
 
