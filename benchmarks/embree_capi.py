@@ -97,16 +97,9 @@ def embreex_build(vertices, faces):
     return scene, mesh
 
 
-def outputs(n: int):
-    return (
-        np.empty(n, np.int32),
-        np.empty(n, np.int32),
-        np.empty(n, np.int32),
-        np.empty(n, np.float32),
-        np.empty(n, np.float32),
-        np.empty((n, 3), np.float32),
-        np.empty(n, np.float32),
-    )
+def outputs(n: int) -> tuple:
+    """``ec.intersect_batch``'s output arrays for ``n`` rays, in its argument order."""
+    return tuple(ec.hit_arrays(n).values())
 
 
 def trace(handle, origins, directions, out):

@@ -643,18 +643,7 @@ def test_cached_kernel_in_fresh_processes(tmp_path):
 
 def packets_run(handle, origins, directions) -> dict:
     """``ec.intersect_packets`` with the coherent flag, as the direct loop traces, under :func:`capi_run`'s keys."""
-    n = len(origins)
-    out = {
-        "geomID": np.empty(n, np.int32),
-        "instID": np.empty(n, np.int32),
-        "primID": np.empty(n, np.int32),
-        "u": np.empty(n, np.float32),
-        "v": np.empty(n, np.float32),
-        "Ng": np.empty((n, 3), np.float32),
-        "tfar": np.empty(n, np.float32),
-    }
-    ec.intersect_packets(handle, origins, directions, True, *out.values())  # in intersect_batch's order
-    return out
+    return ec.intersect(handle, origins, directions, packets="coherent")
 
 
 def pinhole(side: int, eye, fov_deg: float = 40.0):

@@ -820,6 +820,21 @@ def hit_prim_id(buf):
     return buf.view(np.int32)[PRIM_ID]
 
 
+@inline
+def _same_lengths(n, directions, geom, inst, prim, u, v, ng, tfar):
+    """Whether every array of :func:`intersect_batch`'s signature holds ``n`` rows."""
+    return (
+        directions.shape[0] == n
+        and geom.shape[0] == n
+        and inst.shape[0] == n
+        and prim.shape[0] == n
+        and u.shape[0] == n
+        and v.shape[0] == n
+        and ng.shape[0] == n
+        and tfar.shape[0] == n
+    )
+
+
 @jit
 def intersect_batch(scene, origins, directions, geom, inst, prim, u, v, ng, tfar):
     """Nearest hits of ``n`` rays ``origins[i] + t directions[i]``, ``0 <= t``, into the outputs.
@@ -840,16 +855,7 @@ def intersect_batch(scene, origins, directions, geom, inst, prim, u, v, ng, tfar
         Hit distance in units of ``directions``; ``inf`` on a miss.
     """
     n = origins.shape[0]
-    if (
-        directions.shape[0] != n
-        or geom.shape[0] != n
-        or inst.shape[0] != n
-        or prim.shape[0] != n
-        or u.shape[0] != n
-        or v.shape[0] != n
-        or ng.shape[0] != n
-        or tfar.shape[0] != n
-    ):
+    if not _same_lengths(n, directions, geom, inst, prim, u, v, ng, tfar):
         raise ValueError("intersect_batch: every array must have the same length n as origins")
     buf = aligned_rayhit()
     words = buf.view(np.int32)
@@ -888,16 +894,7 @@ def intersect_packets(scene, origins, directions, coherent, geom, inst, prim, u,
     incoherent default. The outputs are :func:`intersect_batch`'s.
     """
     n = origins.shape[0]
-    if (
-        directions.shape[0] != n
-        or geom.shape[0] != n
-        or inst.shape[0] != n
-        or prim.shape[0] != n
-        or u.shape[0] != n
-        or v.shape[0] != n
-        or ng.shape[0] != n
-        or tfar.shape[0] != n
-    ):
+    if not _same_lengths(n, directions, geom, inst, prim, u, v, ng, tfar):
         raise ValueError("intersect_packets: every array must have the same length n as origins")
     buf, valid = aligned_packet8()
     args = coherent_arguments()
@@ -929,29 +926,9 @@ def intersect_packets(scene, origins, directions, coherent, geom, inst, prim, u,
             tfar[i] = buf[8 * TFAR + j]
 
 
-def intersect(scene: int, origins, directions) -> dict:
-    """:func:`intersect_batch` with its outputs allocated: embreex's ``run(o, d, output=1)`` keys, plus ``instID``.
-
-    Parameters
-    ----------
-    scene : int
-        A scene ``handle``.
-    origins, directions : (n, 3) float
-        Cast to float32 C-contiguous.
-
-    Returns
-    -------
-    dict
-        ``geomID``, ``instID``, ``primID`` (n,) int32; ``u``, ``v``, ``tfar``
-        (n,) float32; ``Ng`` (n, 3) float32. Misses: ids -1, ``tfar`` inf
-        (embreex leaves its 1e37), ``u``, ``v``, ``Ng`` 0.
-    """
-    origins = np.ascontiguousarray(origins, np.float32)
-    directions = np.ascontiguousarray(directions, np.float32)
-    if origins.ndim != 2 or origins.shape[1] != 3 or directions.shape != origins.shape:
-        raise ValueError(f"origins, directions: expected two (n, 3) arrays, got {origins.shape}, {directions.shape}")
-    n = len(origins)
-    out = {
+def hit_arrays(n: int) -> dict:
+    """Empty outputs for ``n`` rays, in :func:`intersect_batch`'s argument order, under :func:`intersect`'s keys."""
+    return {
         "geomID": np.empty(n, np.int32),
         "instID": np.empty(n, np.int32),
         "primID": np.empty(n, np.int32),
@@ -960,16 +937,38 @@ def intersect(scene: int, origins, directions) -> dict:
         "Ng": np.empty((n, 3), np.float32),
         "tfar": np.empty(n, np.float32),
     }
-    intersect_batch(
-        scene,
-        origins,
-        directions,
-        out["geomID"],
-        out["instID"],
-        out["primID"],
-        out["u"],
-        out["v"],
-        out["Ng"],
-        out["tfar"],
-    )
+
+
+def intersect(scene: int, origins, directions, *, packets: str | None = None) -> dict:
+    """:func:`intersect_batch` with its outputs allocated: embreex's ``run(o, d, output=1)`` keys, plus ``instID``.
+
+    Parameters
+    ----------
+    scene : int
+        A scene ``handle``.
+    origins, directions : (n, 3) float
+        Cast to float32 C-contiguous.
+    packets : {None, "incoherent", "coherent"}
+        None traces ray by ray (:func:`intersect_batch`); otherwise in packets
+        of 8 consecutive rays (:func:`intersect_packets`), with or without the
+        coherent flag.
+
+    Returns
+    -------
+    dict
+        ``geomID``, ``instID``, ``primID`` (n,) int32; ``u``, ``v``, ``tfar``
+        (n,) float32; ``Ng`` (n, 3) float32. Misses: ids -1, ``tfar`` inf
+        (embreex leaves its 1e37), ``u``, ``v``, ``Ng`` 0.
+    """
+    if packets not in (None, "incoherent", "coherent"):
+        raise ValueError(f"packets: expected None, 'incoherent' or 'coherent', got {packets!r}")
+    origins = np.ascontiguousarray(origins, np.float32)
+    directions = np.ascontiguousarray(directions, np.float32)
+    if origins.ndim != 2 or origins.shape[1] != 3 or directions.shape != origins.shape:
+        raise ValueError(f"origins, directions: expected two (n, 3) arrays, got {origins.shape}, {directions.shape}")
+    out = hit_arrays(len(origins))
+    if packets is None:
+        intersect_batch(scene, origins, directions, *out.values())
+    else:
+        intersect_packets(scene, origins, directions, packets == "coherent", *out.values())
     return out
