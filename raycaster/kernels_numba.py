@@ -1375,12 +1375,12 @@ def crease_fans(vertices, faces, ids, order, cos_crease):
     Parameters
     ----------
     vertices : (V, 3) float64
-    faces : (F, 3) int64
+    faces : (F, 3) int32 or int64
     ids : (V,) int64
         The position id of each vertex (:func:`raycaster.triangles._positions`);
         a corner's is ``ids[faces[f, k]]``, read where it is needed (an (F, 3)
         gather of them was 0.3 s of fresh memory at 5 M triangles).
-    order : (3 F,) int64
+    order : (3 F,) int32 or int64
         The half-edges (edge k of face f is ``3 f + k``, from corner k to k + 1)
         sorted stably by (lower, higher) position id of their ends.
     cos_crease : float
@@ -1389,7 +1389,7 @@ def crease_fans(vertices, faces, ids, order, cos_crease):
     Returns
     -------
     out_vertices : (fans, 3) float64
-    fan : (3 F,) int64
+    fan : (3 F,) of order's type
         Each corner's fan, which becomes its vertex.
     normals : (fans, 3) float64
     """
@@ -1411,7 +1411,7 @@ def face_normals(vertices, faces, face_n, start, stop):
     Parameters
     ----------
     vertices : (V, 3) float64
-    faces : (F, 3) int64
+    faces : (F, 3) int32 or int64
     face_n : (F, 3) float64
         Written in rows ``start .. stop``.
     start, stop : int
@@ -1445,9 +1445,9 @@ def soft_edges(faces, ids, order, face_n, cos_crease, soft, start, stop):
 
     Parameters
     ----------
-    faces : (F, 3) int64
+    faces : (F, 3) int32 or int64
     ids : (V,) int64
-    order : (3 F,) int64
+    order : (3 F,) int32 or int64
     face_n : (F, 3) float64
         :func:`face_normals`.
     cos_crease : float
@@ -1486,16 +1486,18 @@ def join_fans(order, soft):
 
     Parameters
     ----------
-    order : (3 F,) int64
+    order : (3 F,) int32 or int64
     soft : (3 F,) uint8
 
     Returns
     -------
-    fan : (3 F,) int64
+    fan : (3 F,) of order's type
     fans : int
     """
     corners = order.shape[0]
-    parent = np.arange(corners)
+    parent = np.empty(corners, order.dtype)  # int32 on a big mesh: 63 MB less fresh memory at 5 M faces
+    for i in range(corners):
+        parent[i] = i
     for i in range(corners - 1):
         mark = soft[i]
         if mark == 0:
@@ -1525,7 +1527,7 @@ def corner_angles(vertices, faces, angle, start, stop):
     Parameters
     ----------
     vertices : (V, 3) float64
-    faces : (F, 3) int64
+    faces : (F, 3) int32 or int64
     angle : (3 F,) float64
         Written at ``start .. stop``.
     start, stop : int
@@ -1546,10 +1548,10 @@ def fan_normals(vertices, faces, face_n, fan, fans, angle):
     Parameters
     ----------
     vertices : (V, 3) float64
-    faces : (F, 3) int64
+    faces : (F, 3) int32 or int64
     face_n : (F, 3) float64
         :func:`face_normals`.
-    fan : (3 F,) int64
+    fan : (3 F,) int32 or int64
         :func:`join_fans`.
     fans : int
     angle : (3 F,) float64
@@ -1558,7 +1560,7 @@ def fan_normals(vertices, faces, face_n, fan, fans, angle):
     Returns
     -------
     out_vertices : (fans, 3) float64
-    fan : (3 F,) int64
+    fan : (3 F,) int32 or int64
         ``fan`` itself.
     normals : (fans, 3) float64
     """
@@ -1745,7 +1747,7 @@ _SHORT_BUCKET = 16
 
 
 @jit
-def lexsort2(lo, hi, buckets):
+def lexsort2(lo, hi, buckets, order):
     """``np.lexsort((hi, lo))`` for ``0 <= lo < buckets``, by buckets instead of comparisons.
 
     A stable counting sort on ``lo`` puts each bucket's rows in index order;
@@ -1761,19 +1763,22 @@ def lexsort2(lo, hi, buckets):
     hi : (n,) int64
         The secondary key, any values.
     buckets : int
+    order : (n,) int32 or int64
+        Overwritten with the order; its type (one that holds ``n``) is also
+        the bucket counts' (int32 halves their fresh memory on a big mesh).
 
     Returns
     -------
-    order : (n,) int64
+    order : (n,)
+        The array passed.
     """
     n = lo.shape[0]
-    start = np.zeros(buckets + 1, np.int64)
+    start = np.zeros(buckets + 1, order.dtype)
     for i in range(n):
         start[lo[i] + 1] += 1
     for b in range(buckets):
         start[b + 1] += start[b]
     fill = start[:-1].copy()
-    order = np.empty(n, np.int64)
     for i in range(n):
         order[fill[lo[i]]] = i
         fill[lo[i]] += 1
@@ -1809,21 +1814,27 @@ def edge_order(faces, ids, groups):
 
     Parameters
     ----------
-    faces : (F, 3) int64
+    faces : (F, 3) int32 or int64
+        Int32 only if ``3 F`` fits it (:func:`raycaster.triangles.index_array`).
     ids : (V,) int64
         The position id of each vertex, each in ``[0, groups)``.
     groups : int
+
+    Returns
+    -------
+    order : (3 F,) of faces' type
     """
     count = faces.shape[0]
+    order = np.empty(3 * count, faces.dtype)
     if groups <= 2**31 - 1:
         # int32 keys whenever the ids fit (any mesh memory holds): 126 MB less
         # fresh memory at 5 M triangles, and the sort about 15 % faster.
         lo32, hi32 = np.empty(3 * count, np.int32), np.empty(3 * count, np.int32)
         _half_edge_keys(faces, ids, lo32, hi32)
-        return lexsort2(lo32, hi32, groups)
+        return lexsort2(lo32, hi32, groups, order)
     lo, hi = np.empty(3 * count, np.int64), np.empty(3 * count, np.int64)
     _half_edge_keys(faces, ids, lo, hi)
-    return lexsort2(lo, hi, groups)
+    return lexsort2(lo, hi, groups, order)
 
 
 @jit
@@ -1845,21 +1856,21 @@ def kept_order(order, keep):
 
     Parameters
     ----------
-    order : (3 F,) int64
+    order : (3 F,) int32 or int64
     keep : (F,) bool
 
     Returns
     -------
-    (3 K,) int64
+    (3 K,) of order's type
         K the number of faces kept.
     """
     count = keep.shape[0]
-    place = np.empty(count, np.int64)
+    place = np.empty(count, order.dtype)
     kept = 0
     for f in range(count):
         place[f] = kept
         kept += 1 if keep[f] else 0
-    out = np.empty(3 * kept, np.int64)
+    out = np.empty(3 * kept, order.dtype)
     j = 0
     for i in range(order.shape[0]):
         h = order[i]
@@ -1884,8 +1895,8 @@ def keep_triangles(vertices, faces, ids, groups):
     Parameters
     ----------
     vertices : (V, 3) float64
-    faces : (F, 3) int64
-        Indices already checked to be in range.
+    faces : (F, 3) int32 or int64
+        Indices already checked to be in range; int32 only if the vertex count fits it.
     ids : (V,) int64
         The position id of each vertex (:func:`position_ids`), in ``[0, groups)``.
     groups : int
@@ -1896,7 +1907,7 @@ def keep_triangles(vertices, faces, ids, groups):
     """
     count = faces.shape[0]
     keep = np.empty(count, np.bool_)
-    lo = np.empty(count, np.int64)
+    lo = np.empty(count, faces.dtype)  # position ids, below the vertex count
     rest = np.empty(count, np.int64)
     for f in range(count):
         i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
@@ -1916,7 +1927,7 @@ def keep_triangles(vertices, faces, ids, groups):
             a, b = b, a
         lo[f] = a
         rest[f] = b * groups + c  # below groups^2, far inside int64 for any mesh memory can hold
-    order = lexsort2(lo, rest, groups)
+    order = lexsort2(lo, rest, groups, np.empty(count, faces.dtype))
     for x in range(1, count):
         if lo[order[x]] == lo[order[x - 1]] and rest[order[x]] == rest[order[x - 1]]:
             keep[order[x]] = False  # the first of its group is earlier in the order, and in the file

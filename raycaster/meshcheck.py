@@ -369,8 +369,9 @@ def read_plain_ply(data: bytes) -> tuple[np.ndarray, np.ndarray] | None:
     Returns
     -------
     vertices : (V, 3) float64
-    faces : (F, 3) int64
-        Indices as the file holds them (the loader checks their range).
+    faces : (F, 3) int32 or int64
+        Indices as the file holds them (the loader checks their range), in
+        int32 where they fit it (:func:`_face_indices`).
     """
     header = _ply_header(data)
     if isinstance(header, str):
@@ -401,4 +402,24 @@ def read_plain_ply(data: bytes) -> tuple[np.ndarray, np.ndarray] | None:
     vertices = np.empty((n_vertices, 3))
     for k, name in enumerate("xyz"):
         vertices[:, k] = rows[name]
-    return vertices, faces["i"].astype(np.int64)
+    return vertices, _face_indices(faces["i"], n_vertices)
+
+
+def _face_indices(index: np.ndarray, n_vertices: int) -> np.ndarray:
+    """A PLY's face indices, (F, 3), as int32 where every value does and the mesh's index arrays fit it, else int64.
+
+    Int32 is what the file usually holds, half the memory of int64 (63 MB at
+    5 M faces) for every index array made from it (``triangles.index_array``).
+    An unsigned 32-bit file's values from 2^31 up would wrap to negatives in
+    int32; such a file (out of range for any mesh with fewer vertices) keeps
+    int64, so that the range check names the values the file holds.
+    """
+    fits = n_vertices <= 2**31 - 1 and 3 * index.shape[0] <= 2**31 - 1
+    kind, size = index.dtype.kind, index.dtype.itemsize
+    if fits and (size < 4 or (kind == "i" and size == 4)):
+        return index.astype(np.int32)
+    if fits and kind == "u" and size == 4:
+        narrow = index.astype(np.int32)
+        if narrow.min() >= 0:
+            return narrow
+    return index.astype(np.int64)

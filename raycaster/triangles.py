@@ -27,6 +27,35 @@ from .shapes import FLAT, TriangleSet
 CREASE_ANGLE_DEG = 30.0
 
 
+#: The largest value of an int32.
+_INT32_MAX = 2**31 - 1
+
+
+def index_array(faces: np.ndarray, vertex_count: int) -> np.ndarray:
+    """``faces`` as the compiled mesh stages take them: C-contiguous int32 where they are already and fit, else int64.
+
+    Every index array those stages make from a mesh (the half-edge order of
+    ``3 F`` entries, the fans, the bucket counts) takes the faces' type, so an
+    int32 mesh must have fewer than 2^31 vertices and ``3 F`` half-edges. Int32
+    halves their fresh memory: 63 MB less per (F, 3) or (3 F,) array at 5 M
+    faces, on a machine where the first touch of memory costs as much as the
+    work (``docs/performance.md``, "Big meshes"). Never narrows int64 faces: a
+    value that an int32 would wrap is what the range check must see.
+
+    Parameters
+    ----------
+    faces : (F, 3) int
+    vertex_count : int
+
+    Returns
+    -------
+    (F, 3) int32 or int64
+        ``faces`` itself when it is already of that type and contiguous.
+    """
+    fits = vertex_count <= _INT32_MAX and 3 * faces.shape[0] <= _INT32_MAX
+    return np.ascontiguousarray(faces, dtype=np.int32 if faces.dtype == np.int32 and fits else np.int64)
+
+
 def _row_groups(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Equal rows of an (n, k) array, grouped.
 
@@ -121,13 +150,14 @@ def _smooth_normals(
     Returns
     -------
     vertices : (V', 3) float64
-    faces : (F, 3) int64
-        The same faces in the same order, on the split vertices.
+    faces : (F, 3) int32 or int64
+        The same faces in the same order, on the split vertices: int32 where
+        ``faces`` were and fit (:func:`index_array`), on the compiled path.
     normals : (V', 3) float64
         Unit normals (zero where a fan's faces cancel).
     """
     vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    faces = index_array(np.asarray(faces).reshape(-1, 3), vertices.shape[0])
     count = faces.shape[0]
     if count == 0:
         return vertices[:0], faces, vertices[:0]
@@ -143,7 +173,7 @@ def _smooth_normals(
         # sort done by buckets (kernels_numba.edge_order; np.lexsort of 15.7 M
         # half-edges took a second): numpy's temporaries over 3 F corners were
         # most of a large load.
-        faces, ids = np.ascontiguousarray(faces), np.ascontiguousarray(ids)
+        ids = np.ascontiguousarray(ids)
         order = kern.edge_order(faces, ids, int(ids.max()) + 1) if order is None else order()
         out_vertices, fan, normals = _crease_fans(kern, np.ascontiguousarray(vertices), faces, ids, order, cos_crease)
         return out_vertices, fan.reshape(count, 3), normals
@@ -369,7 +399,7 @@ def _checked_triangles(
         # The steps below in one pass (kernels_numba.keep_triangles): their
         # (F, 3, 3) gather and temporaries took 4-5 s of a 5 M-triangle load.
         keep = kern.keep_triangles(
-            np.ascontiguousarray(vertices), np.ascontiguousarray(faces, dtype=np.int64), ids, int(ids.max()) + 1
+            np.ascontiguousarray(vertices), index_array(faces, vertices.shape[0]), ids, int(ids.max()) + 1
         )
         return keep, ids
     tri = vertices[faces]
@@ -480,8 +510,9 @@ def _stacked(parts: list, *, own: bool = False) -> tuple[np.ndarray, np.ndarray,
         all_f.append(faces + offset if offset else faces)
         offset += vertices.shape[0]
     # One part (a PLY, an STL) is not stacked: each copy of a 5 M-triangle
-    # mesh's faces is 126 MB of fresh memory, 0.1-0.3 s. astype still copies.
-    faces = (all_f[0] if len(all_f) == 1 else np.vstack(all_f)).astype(np.int32)
+    # mesh's faces is 63-126 MB of fresh memory, 0.1-0.3 s. Faces computed for
+    # this call and int32 already (the compiled smooth normals' fans) are taken as they are.
+    faces = (all_f[0] if len(all_f) == 1 else np.vstack(all_f)).astype(np.int32, copy=not own)
     normals = all_n[0] if len(all_n) == 1 else np.vstack(all_n)  # new arrays already
     return all_v[0] if own and len(all_v) == 1 else np.vstack(all_v), faces, normals
 
@@ -543,7 +574,7 @@ def speculate_edge_order(faces: np.ndarray, ids: np.ndarray):
     kern = kernels.get()
     if kern is None:
         return None
-    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    faces = index_array(faces, ids.shape[0])
     later = _Later(lambda: kern.edge_order(faces, np.ascontiguousarray(ids), int(ids.max()) + 1))
 
     def order(keep: np.ndarray | None):
@@ -579,7 +610,7 @@ def loading_triangles(parts: list, positions: list[np.ndarray], order=None) -> L
     # (Not read-only: the worker's kernels read the same vertices, and numba compiles
     # read-only arrays as another type. Only the BVH and the bounds read these.)
     loading._early = TriangleSet(
-        vertices=early_v, faces=faces.astype(np.int32), normals=np.zeros((0, 3)), part=np.zeros(0, np.int8)
+        vertices=early_v, faces=faces.astype(np.int32, copy=False), normals=np.zeros((0, 3)), part=np.zeros(0, np.int8)
     )
     return loading
 

@@ -106,10 +106,26 @@ def test_plain_ply_reads_as_trimesh_reads_it(tmp_path, layout):
         got = meshcheck.read_plain_ply(data)
         assert got is not None, kwargs
         expect_v, expect_f = _by_trimesh(path)
-        assert got[0].dtype == np.float64 and got[1].dtype == np.int64
+        # Int32 indices: every layout here holds 32-bit ones (signed, or unsigned below 2^31).
+        assert got[0].dtype == np.float64 and got[1].dtype == np.int32
         assert np.isfinite(got[0]).all()
         np.testing.assert_array_equal(got[0], expect_v)
         np.testing.assert_array_equal(got[1], expect_f)
+
+
+def test_an_unsigned_index_from_2_31_up_is_read_as_the_file_holds_it(tmp_path):
+    """A uint32 index of 2^31 or more would wrap negative in int32: the reader keeps
+    int64 for such a file, and the load's one-line error names the value the file holds."""
+    v, f = _mesh(0)
+    rows = f.tolist()
+    rows[3] = [0, 1, 2**31 + 7]
+    path = tmp_path / "far.ply"
+    path.write_bytes(_ply(v, rows, index_type="u4"))
+    got = meshcheck.read_plain_ply(meshcheck.check_mesh_file(path, "m"))
+    if got is not None:  # (check_mesh_file may refuse it first: then it never reaches the reader)
+        assert got[1].dtype == np.int64 and got[1].max() == 2**31 + 7
+    with pytest.raises(raycaster.SceneError, match=str(2**31 + 7)):
+        meshes.load_mesh(path, where="m")
 
 
 def _other_layouts():

@@ -517,7 +517,8 @@ def test_crease_fans_split_between_threads_give_the_one_thread_bits(monkeypatch)
     against kernels_numba.crease_fans (the same stages on one thread, which the test
     above holds to the numpy code): the same fans, vertices and normals, to the bit.
     Chunks of 7 faces or corners make both threads take many, interleaved; the
-    split is forced below its size threshold."""
+    split is forced below its size threshold. Int32 faces (a plain PLY's,
+    triangles.index_array) give an int32 order and fans of the same values."""
     import math
 
     import trimesh
@@ -545,6 +546,14 @@ def test_crease_fans_split_between_threads_give_the_one_thread_bits(monkeypatch)
         split = triangles._crease_fans(kern, v, f, ids, order, cos)
         assert_finite(one[2], split[2])
         for a, b in zip(one, split, strict=True):
+            np.testing.assert_array_equal(a, b)
+        f32 = f.astype(np.int32)
+        order32 = kern.edge_order(f32, ids, int(ids.max()) + 1)
+        assert order32.dtype == np.int32
+        np.testing.assert_array_equal(order32, order)
+        split32 = triangles._crease_fans(kern, v, f32, ids, order32, cos)
+        assert split32[1].dtype == np.int32
+        for a, b in zip(one, split32, strict=True):
             np.testing.assert_array_equal(a, b)
 
 
@@ -605,8 +614,10 @@ def test_compiled_lexsort2_is_numpy_lexsort():
         buckets = int(rng.integers(1, 8 if trial % 2 else 200))
         lo = rng.integers(0, buckets, size=n).astype(np.int64)
         hi = rng.integers(-5, 5 if trial % 3 else 10**12, size=n).astype(np.int64)
-        got = kernels.get().lexsort2(lo, hi, buckets)
-        np.testing.assert_array_equal(got, np.lexsort((hi, lo)))
+        for kind in (np.int32, np.int64):  # the order's type is the caller's (triangles.index_array)
+            got = kernels.get().lexsort2(lo, hi, buckets, np.empty(n, kind))
+            assert got.dtype == kind
+            np.testing.assert_array_equal(got, np.lexsort((hi, lo)))
 
 
 def _messy_meshes():
@@ -644,6 +655,8 @@ def test_compiled_validate_triangles_matches_numpy(monkeypatch):
     for v, f in _messy_meshes():
         compiled, plain = _numpy_and_compiled(monkeypatch, triangles.validate_triangles, v, f, "m")
         np.testing.assert_array_equal(compiled, plain)
+        # Int32 faces (a plain PLY's) keep the same faces.
+        np.testing.assert_array_equal(triangles.validate_triangles(v, np.asarray(f, np.int32), "m"), plain)
         dropped += int((~plain).sum())
     assert dropped > 500  # the cases do exercise the drops
 
