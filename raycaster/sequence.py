@@ -236,13 +236,24 @@ def _template_fields(template: str) -> set[str]:
 
 
 def output_paths(template: str, plans: list[FramePlan], pass_name: str = "beauty") -> None:
-    """Format ``-o`` for every frame (into ``plan.output``), refusing what cannot work before any frame renders."""
+    """Format ``-o`` for every frame (into ``plan.output``), refusing what cannot work before any frame renders.
+
+    Any fields that give every frame its own name will do (``{i}``, or the one
+    swept key's ``{fov}``); a pattern with none, or one that gives two frames
+    one name, is refused, the message pointing at ``{i}``.
+    """
     from .film import check_output
 
     fields = _template_fields(template)
-    if len(plans) > 1 and "i" not in fields:
-        raise SequenceError(f"-o {template}: {len(plans)} frames need the frame number in the name, as frame_{{i:04d}}")
     available = sorted(plans[0].names)
+    positional = sorted(f for f in fields if f == "" or f.isdigit())
+    if positional:
+        # "{}" or "{0}" would be format()'s positional arguments, of which a frame has none.
+        raise SequenceError(
+            f"-o {template}: {{{positional[0]}}} is a positional field; name one of {', '.join(available)}"
+        )
+    if len(plans) > 1 and not fields:
+        raise SequenceError(f"-o {template}: {len(plans)} frames need the frame number in the name, as frame_{{i:04d}}")
     seen: dict[Path, int] = {}
     for plan in plans:
         try:
@@ -260,7 +271,8 @@ def output_paths(template: str, plans: list[FramePlan], pass_name: str = "beauty
                 f"-o {template[:80]}: frame {plan.index}'s file name has a part of {longest} bytes, more than 255"
             )
         if path in seen:
-            raise SequenceError(f"-o {template}: frames {seen[path]} and {plan.index} would both be {path}")
+            hint = "" if "i" in fields else "; add the frame number, as frame_{i:04d}"
+            raise SequenceError(f"-o {template}: frames {seen[path]} and {plan.index} would both be {path}{hint}")
         seen[path] = plan.index
         check_output(path, pass_name, make_dirs=True)
         plan.output = path

@@ -427,6 +427,23 @@ def test_a_worker_with_other_versions_is_refused(scene_dir, tmp_path, monkeypatc
     assert not list(tmp_path.glob("f*.png"))
 
 
+def test_output_names_need_only_be_distinct(tmp_path):
+    """-o takes any fields that give each frame its own file: {i} is not required
+    where one swept key's values differ ({fov}); a pattern that names two frames
+    alike points at {i}, and a positional field ({0}, {}) is named as such."""
+    plans = [seq.FramePlan(k, {"camera.fov": v}, {"i": k, "fov": v}) for k, v in enumerate([30.0, 40.0])]
+    seq.output_paths(str(tmp_path / "f{fov:.0f}.png"), plans)
+    assert [p.output.name for p in plans] == ["f30.png", "f40.png"]
+    close = [seq.FramePlan(k, {"camera.fov": v}, {"i": k, "fov": v}) for k, v in enumerate([30.2, 30.4])]
+    with pytest.raises(seq.SequenceError, match=r"frames 0 and 1 would both be .*g30\.png; add the frame number"):
+        seq.output_paths(str(tmp_path / "g{fov:.0f}.png"), close)
+    for pattern in ("f{0}.png", "f{}.png", "f{i}{0}.png"):
+        with pytest.raises(seq.SequenceError, match=r"is a positional field; name one of fov, i"):
+            seq.output_paths(str(tmp_path / pattern), plans)
+    with pytest.raises(seq.SequenceError, match=r"\{j\} names nothing \(available: fov, i"):
+        seq.output_paths(str(tmp_path / "f{j}.png"), plans)
+
+
 # --- the command line ------------------------------------------------------------------------------------------
 
 
