@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import resource
 import statistics
 import subprocess
 import sys
@@ -123,20 +122,26 @@ def mitsuba_available() -> str:
     return ""
 
 
-def timed(command: list[str], env: dict, *, cpu: bool = False) -> float | tuple[float, float]:
-    """Wall-clock seconds of one whole process, from start to exit (and its CPU seconds if ``cpu``); raises if it fails.
+def timed(command: list[str], env: dict, *, cpu: bool = False) -> float | tuple[float, dict]:
+    """Wall-clock seconds of one whole process, from start to exit (and what it used, if ``cpu``); raises if it fails.
 
     The CPU seconds (user + system, all threads) say what the process needed
-    whatever else the machine was running; the wall clock is what it took.
+    whatever else the machine was running; the wall clock is what it took. Its
+    own resource use comes from ``os.wait4`` on it alone: ``cpu`` (s), ``peak``
+    (its largest resident set, MB) and ``faults`` (minor page faults: first
+    touches of fresh memory, which this kind of VM makes slow).
     """
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    start = time.perf_counter()
-    done = subprocess.run(command, capture_output=True, text=True, env=env)
-    seconds = time.perf_counter() - start
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    if done.returncode:
-        raise RuntimeError(f"{' '.join(command)} failed ({done.returncode}):\n{done.stderr[-3000:]}")
-    used = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    with tempfile.TemporaryFile() as err:
+        start = time.perf_counter()
+        proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=err, env=env)
+        _, status, usage = os.wait4(proc.pid, 0)
+        seconds = time.perf_counter() - start
+        proc.returncode = os.waitstatus_to_exitcode(status)  # reaped here: Popen must not wait again
+        if proc.returncode:
+            err.seek(0)
+            text = err.read().decode(errors="replace")
+            raise RuntimeError(f"{' '.join(command)} failed ({proc.returncode}):\n{text[-3000:]}")
+    used = {"cpu": usage.ru_utime + usage.ru_stime, "peak": usage.ru_maxrss / 1024, "faults": usage.ru_minflt}
     return (seconds, used) if cpu else seconds
 
 
@@ -157,14 +162,18 @@ def whole_processes(folder: Path, ply: Path, rounds: int, numba: bool) -> dict:
     for command in commands.values():
         timed(command, env)  # warm-up, untimed
     runs: dict[str, list[float]] = {name: [] for name in commands}
-    cpus: dict[str, list[float]] = {name: [] for name in commands}
+    used: dict[str, list[dict]] = {name: [] for name in commands}
     for r in range(rounds):
         for name, command in commands.items():
-            wall, cpu = timed(command, env, cpu=True)
+            wall, use = timed(command, env, cpu=True)
             runs[name].append(wall)
-            cpus[name].append(cpu)
-            print(f"round {r + 1}: {name} {wall:.2f} s ({cpu:.2f} CPU s)", flush=True)
-    return {"runs": runs, "cpu": cpus, "skipped": skipped}
+            used[name].append(use)
+            print(
+                f"round {r + 1}: {name} {wall:.2f} s ({use['cpu']:.2f} CPU s, "
+                f"peak {use['peak']:.0f} MB, {use['faults']:,} minor faults)",
+                flush=True,
+            )
+    return {"runs": runs, "used": used, "skipped": skipped}
 
 
 def split(ply: Path, scene_path: Path, threads: int) -> list[tuple[str, float]]:
@@ -276,21 +285,24 @@ def main(argv: list[str] | None = None) -> None:
         got = whole_processes(folder, ply, rounds, numba=not args.no_numba)
         each = f"{rounds} round{'s' if rounds != 1 else ''} each"
         print(f"\n## Whole processes: {what} to a {SIZE}x{SIZE} EXR, 1 spp, alternating, {each}\n")
-        print("| process | runs s | median s | CPU s (user + system) | median CPU s |")
-        print("| --- | --- | ---: | --- | ---: |")
+        print("| process | runs s | median s | CPU s (user + system) | median CPU s | peak MB | minor faults |")
+        print("| --- | --- | ---: | --- | ---: | ---: | ---: |")
         names = {"raycaster": "`raycaster render scene.toml -o out.exr`",
                  "mitsuba": "Mitsuba 3 `scalar_rgb`, `direct`, 1 spp"}  # fmt: skip
         medians = {}
         for name, runs in got["runs"].items():
             medians[name] = statistics.median(runs)
-            cpu = got["cpu"][name]
+            cpu = [u["cpu"] for u in got["used"][name]]
+            peak = statistics.median(u["peak"] for u in got["used"][name])
+            faults = statistics.median(u["faults"] for u in got["used"][name])
             print(
                 f"| {names[name]} | {', '.join(f'{t:.2f}' for t in runs)} | {medians[name]:.2f} "
-                f"| {', '.join(f'{t:.2f}' for t in cpu)} | {statistics.median(cpu):.2f} |"
+                f"| {', '.join(f'{t:.2f}' for t in cpu)} | {statistics.median(cpu):.2f} | {peak:.0f} | {faults:,.0f} |"
             )
         if got["skipped"]:
-            print(f"| {names['mitsuba']} | skipped: {got['skipped']} | | | |")
-        else:
+            print(f"| {names['mitsuba']} | skipped: {got['skipped']} | | | | | |")
+        print("\n(Peak MB and minor faults: medians over the runs, each process's own, from `os.wait4`.)")
+        if not got["skipped"]:
             print(f"\nMitsuba / raycaster, medians: {medians['mitsuba'] / medians['raycaster']:.2f}x")
         threads = default_threads()
         steps = split(ply, folder / "big_mesh.toml", threads)

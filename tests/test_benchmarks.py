@@ -199,6 +199,7 @@ def test_big_mesh_quick_times_both_processes_and_the_split(tmp_path):
     rows = {r[0]: r[1:] for r in table_rows(out)}
     ours = rows["`raycaster render scene.toml -o out.exr`"]
     assert value(ours[0]) > 0 and value(ours[1]) > 0
+    assert value(ours[4]) > 10 and value(ours[5]) > 0  # its own peak MB and minor faults
     # Mitsuba 3 is either timed the same way or said to be skipped.
     peer = rows["Mitsuba 3 `scalar_rgb`, `direct`, 1 spp"]
     assert "skipped" in peer[0] or (value(peer[0]) > 0 and value(peer[1]) > 0)
