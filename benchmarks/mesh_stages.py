@@ -19,7 +19,8 @@ Each pair is timed interleaved, ``--repeats`` times, after one untimed call
 (numba's first call loads the cache), and the outputs are compared: the two
 ways must give the same bits. The split is forced whatever the mesh's size and
 the cores (``triangles.SPLIT_FROM``, ``triangles._threads``), so that the
-table shows what the split is worth on this machine. Prints Markdown tables.
+table shows what the split is worth on this machine. The faces are int32, as
+the command holds a plain PLY's. Prints Markdown tables.
 """
 
 from __future__ import annotations
@@ -68,7 +69,8 @@ def main() -> int:
         return 0
     mesh = trimesh.creation.icosphere(subdivisions=level)
     v = np.ascontiguousarray(mesh.vertices, np.float64)
-    f = np.ascontiguousarray(mesh.faces, np.int64)
+    # Int32, as the command reads a plain PLY's 32-bit indices (meshcheck._face_indices, triangles.index_array).
+    f = triangles.index_array(np.asarray(mesh.faces, np.int32), v.shape[0])
     count, corners = f.shape[0], 3 * f.shape[0]
     cos = math.cos(math.radians(triangles.CREASE_ANGLE_DEG))
     triangles.SPLIT_FROM, triangles._threads = 0, 2  # the split forced, for the comparison
