@@ -248,6 +248,24 @@ class GltfFile:
         )
         return strided.copy()
 
+    def check_zero_filled(self, acc: dict, count: int, awhere: str) -> None:
+        """Refuse a zero-filled accessor (no bufferView) whose count is more than :data:`MAX_ZERO_FILLED`.
+
+        Nothing in the file backs such a count, so it is capped rather than let
+        a few bytes of JSON allocate gigabytes.
+        """
+        if "bufferView" in acc:
+            return
+        sparse = acc.get("sparse")
+        n_sparse = sparse.get("count", 0) if isinstance(sparse, dict) else 0
+        n_sparse = n_sparse if isinstance(n_sparse, int) and not isinstance(n_sparse, bool) else 0
+        if count > MAX_ZERO_FILLED + max(n_sparse, 0):
+            raise self.error(
+                f"{awhere}.count",
+                f"{count} elements without a bufferView (all zeros) is more than the {MAX_ZERO_FILLED} "
+                "this reader allows beyond the sparse values",
+            )
+
     def accessor(self, index, where: str, *, indices: bool = False) -> np.ndarray:
         """Accessor ``index`` as a (count, components) array: float64, or int64 with ``indices``."""
         acc = self.item("accessors", index, where)
@@ -266,16 +284,7 @@ class GltfFile:
                 acc["bufferView"], self.integer(acc, "byteOffset", 0, awhere), count, dtype, ncomp, awhere
             )
         else:
-            # Nothing in the file backs a zero-filled accessor's count, so cap
-            # it rather than let a few bytes of JSON allocate gigabytes.
-            n_sparse = sparse.get("count", 0) if isinstance(sparse, dict) else 0
-            n_sparse = n_sparse if isinstance(n_sparse, int) and not isinstance(n_sparse, bool) else 0
-            if count > MAX_ZERO_FILLED + max(n_sparse, 0):
-                raise self.error(
-                    f"{awhere}.count",
-                    f"{count} elements without a bufferView (all zeros) is more than the {MAX_ZERO_FILLED} "
-                    "this reader allows beyond the sparse values",
-                )
+            self.check_zero_filled(acc, count, awhere)
             values = np.zeros((count, ncomp), dtype)
         if isinstance(sparse, dict):
             values = values.copy()
@@ -664,6 +673,10 @@ def _primitive_faces(gltf: GltfFile, prim: dict, n_vertices: int, where: str) ->
         acc = gltf.item("accessors", prim["indices"], f"{where}.indices")
         count = acc.get("count")
         if isinstance(count, int) and not isinstance(count, bool):
+            # A count the file cannot back is refused as such before it is
+            # priced: it is the file that is wrong, whatever memory this
+            # machine has free (priced first, the message depended on it).
+            gltf.check_zero_filled(acc, count, f"accessors[{prim['indices']}]")
             # Before the indices are expanded: a count costs a few bytes to claim.
             triangles = count // 3 if mode == _TRIANGLES else count
             check_geometry_memory(triangles, f"{gltf.label}: accessors[{prim['indices']}]")

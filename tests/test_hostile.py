@@ -265,6 +265,26 @@ def test_a_zero_filled_accessor_claiming_millions_is_refused_at_once(tmp_path):
     assert peak_large < 64 * 2**20  # not the 512 MiB of 2^26 int64 indices
 
 
+def test_a_zero_filled_claim_is_refused_as_such_whatever_memory_is_free(tmp_path, monkeypatch):
+    """The claim is the file's fault, so its message must not depend on the machine.
+
+    The count of 2**26 prices at 21.3 GiB of triangles; priced first, the
+    refusal named this machine's free memory whenever less than that was free
+    (the test above then failed in a busy suite). A limit far below the price
+    stands in for a busy machine here.
+    """
+    from raycaster.gltf import MAX_ZERO_FILLED, load_gltf_scene
+
+    monkeypatch.setenv("RAYCASTER_MEMORY_LIMIT", "64M")
+    gltf = zero_filled_gltf(tmp_path / "z.gltf", 2**26)
+    with pytest.raises(SceneError) as err:
+        load_gltf_scene(gltf)
+    assert str(err.value) == (
+        f"{gltf}: accessors[1].count: 67108864 elements without a bufferView (all zeros) is more than "
+        f"the {MAX_ZERO_FILLED} this reader allows beyond the sparse values"
+    )
+
+
 def test_indices_too_many_for_memory_are_refused_before_they_are_read(tmp_path, monkeypatch):
     """A count is a few bytes of JSON: it is priced before anything is expanded, like an image."""
     from raycaster.gltf import load_gltf_scene
