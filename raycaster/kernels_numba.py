@@ -1724,7 +1724,7 @@ def number_in_place(links):
 
     Parameters
     ----------
-    links : (n,) int64
+    links : (n,) int32 or int64
         Overwritten with the group numbers, 0 .. groups - 1.
 
     Returns

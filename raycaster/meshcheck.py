@@ -414,7 +414,9 @@ def _face_indices(index: np.ndarray, n_vertices: int) -> np.ndarray:
     int32; such a file (out of range for any mesh with fewer vertices) keeps
     int64, so that the range check names the values the file holds.
     """
-    fits = n_vertices <= 2**31 - 1 and 3 * index.shape[0] <= 2**31 - 1
+    from .triangles import int32_indices_fit
+
+    fits = int32_indices_fit(n_vertices, index.shape[0])
     kind, size = index.dtype.kind, index.dtype.itemsize
     if fits and (size < 4 or (kind == "i" and size == 4)):
         return index.astype(np.int32)

@@ -31,6 +31,11 @@ CREASE_ANGLE_DEG = 30.0
 _INT32_MAX = 2**31 - 1
 
 
+def int32_indices_fit(vertex_count: int, face_count: int) -> bool:
+    """Whether a mesh's index arrays may be int32: its vertex indices and its ``3 F`` half-edges fit one."""
+    return vertex_count <= _INT32_MAX and 3 * face_count <= _INT32_MAX
+
+
 def index_array(faces: np.ndarray, vertex_count: int) -> np.ndarray:
     """``faces`` as the compiled mesh stages take them: C-contiguous int32 where they are already and fit, else int64.
 
@@ -52,8 +57,8 @@ def index_array(faces: np.ndarray, vertex_count: int) -> np.ndarray:
     (F, 3) int32 or int64
         ``faces`` itself when it is already of that type and contiguous.
     """
-    fits = vertex_count <= _INT32_MAX and 3 * faces.shape[0] <= _INT32_MAX
-    return np.ascontiguousarray(faces, dtype=np.int32 if faces.dtype == np.int32 and fits else np.int64)
+    narrow = faces.dtype == np.int32 and int32_indices_fit(vertex_count, faces.shape[0])
+    return np.ascontiguousarray(faces, dtype=np.int32 if narrow else np.int64)
 
 
 def _row_groups(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
